@@ -26,6 +26,8 @@ pub struct DaemonConfig {
     pub publish: PublishConfig,
     /// The outputs derived from each radio frame (`[outputs.*]`).
     pub outputs: crate::outputs::OutputsConfig,
+    /// Where each frame's sensor pose comes from.
+    pub pose: crate::pose::PoseConfig,
     pub sim: SimSection,
     /// Where the board's Linux interfaces are (UIO, u-dma-buf, spidev); used without `--sim`.
     pub linux: rascene_driver::linux::LinuxBackendConfig,
@@ -39,11 +41,14 @@ pub struct SensingConfig {
     pub window: RangeWindow,
     /// Transmit while sensing. With `false` the receiver digitises noise only.
     pub rf: bool,
+    /// Calibration file written by `rascened calibrate` (proto/CALIBRATION.md); none: the
+    /// frames are uncalibrated (header bit 1 clear).
+    pub calibration_file: Option<std::path::PathBuf>,
 }
 
 impl Default for SensingConfig {
     fn default() -> Self {
-        SensingConfig { schedule: FrameSchedule::OneHot, window: RangeWindow::Hann, rf: true }
+        SensingConfig { schedule: FrameSchedule::OneHot, window: RangeWindow::Hann, rf: true, calibration_file: None }
     }
 }
 
@@ -182,6 +187,7 @@ impl DaemonConfig {
             ));
         }
         self.outputs.validate()?;
+        self.pose.validate(&self.numerology)?;
         self.sim.rf.validate().map_err(|e| e.within("sim"))?;
         if self.sim.impairments_preset.is_some() && self.sim.rf.impairments != rascene_hwsim::Impairments::default() {
             return Err(ConfigError::invalid(
@@ -251,6 +257,14 @@ mod tests {
         assert!(c.sim.radio().impairments.element_phases_uniform);
         let e = DaemonConfig::from_toml_str("[outputs.voxel_grid]\nvoxel_m = 20.0\n").unwrap_err().to_string();
         assert!(e.contains("outputs.voxel_grid.voxel_m") && e.contains("0.001 to 10 m"), "{e}");
+        let e = DaemonConfig::from_toml_str("[pose]\nmax_gap_s = 20.0\n").unwrap_err().to_string();
+        assert!(e.contains("pose.max_gap_s") && e.contains("0.001 to 10 s"), "{e}");
+        let e = DaemonConfig::from_toml_str("[pose]\nsource = \"slam\"\n").unwrap_err().to_string();
+        assert!(e.contains("slam") && e.contains("service"), "{e}");
+        let e = DaemonConfig::from_toml_str("[outputs.window]\nframes = 17\n").unwrap_err().to_string();
+        assert!(e.contains("outputs.window.frames") && e.contains("1 to 16"), "{e}");
+        let e = DaemonConfig::from_toml_str("[outputs.window]\nperiod_s = 0.0\n").unwrap_err().to_string();
+        assert!(e.contains("outputs.window.period_s") && e.contains("0.01 to 3600 s"), "{e}");
         let e = DaemonConfig::from_toml_str("[sim.rf]\nnoise_figure_db = 45.0\n").unwrap_err().to_string();
         assert!(e.contains("sim.rf.noise_figure_db") && e.contains("0 to 30"), "{e}");
     }

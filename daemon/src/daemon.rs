@@ -19,7 +19,9 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use crossbeam_channel::{bounded, Receiver, Sender, TryRecvError};
 use rascene_driver::{Board, BoardConfig, DmaBuffer, DriverError, FrameInfo};
-use rascene_proto::radio_frame::{RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_POSE_VALID, FLAG_SIMULATED};
+use rascene_proto::radio_frame::{
+    RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_POSE_VALID, FLAG_SIMULATED,
+};
 use thiserror::Error;
 use tracing::{error, info, warn};
 
@@ -27,7 +29,7 @@ use crate::config::DaemonConfig;
 use crate::dsp::tx::SensingWaveform;
 use crate::outputs::{OutputTables, Outputs};
 use crate::pipeline::Pipeline;
-use crate::pose::PoseSource;
+use crate::pose::{PoseConfig, PoseSource, PoseSourceKind, ServicePoseSource};
 use crate::publisher::{PublishError, RadioFramePublisher};
 use crate::stats::Stats;
 
@@ -45,6 +47,8 @@ pub enum DaemonError {
     Hardware(String),
     #[error("{consecutive} consecutive frames failed, last: {last}")]
     TooManyFaults { consecutive: u32, last: String },
+    #[error("calibration: {0}")]
+    Calibration(String),
     #[error("the {0} thread ended unexpectedly")]
     ThreadDied(&'static str),
 }
@@ -54,8 +58,46 @@ pub struct BoardSetup {
     pub board: Board,
     pub rx_buffers: Vec<Box<dyn DmaBuffer>>,
     pub simulated: bool,
-    /// Each frame's sensor pose, when something knows it.
-    pub pose_source: Option<Box<dyn PoseSource>>,
+    /// Each frame's sensor pose, when the board knows it (the simulator's ground truth);
+    /// `[pose] source` decides whether it is used.
+    pub pose_source: Option<Box<dyn PoseSource + Send>>,
+}
+
+/// The pose source `[pose] source` chose; a service source is opened on the processing thread
+/// (iceoryx2 ports stay on the thread that made them).
+enum PosePlan {
+    None,
+    Ready(Box<dyn PoseSource + Send>),
+    Service(PoseConfig),
+}
+
+impl PosePlan {
+    fn choose(config: &PoseConfig, board_source: Option<Box<dyn PoseSource + Send>>) -> Result<PosePlan, DaemonError> {
+        Ok(match config.source {
+            PoseSourceKind::Auto => board_source.map_or(PosePlan::None, PosePlan::Ready),
+            PoseSourceKind::None => PosePlan::None,
+            PoseSourceKind::SimGroundTruth => PosePlan::Ready(board_source.ok_or_else(|| {
+                rascene_proto::ConfigError::invalid(
+                    "pose.source",
+                    "\"sim_ground_truth\" needs the simulated board (--sim); accepted here: \"auto\", \"none\", \"service\"",
+                )
+            })?),
+            PoseSourceKind::Service => PosePlan::Service(config.clone()),
+        })
+    }
+
+    fn open(self, prefix: &str, stats: &Stats) -> Result<Option<Box<dyn PoseSource>>, PublishError> {
+        Ok(match self {
+            PosePlan::None => None,
+            PosePlan::Ready(source) => Some(source),
+            PosePlan::Service(config) => {
+                let source = ServicePoseSource::open(prefix, &config)?;
+                info!(service = source.service(), max_gap_s = config.max_gap_s, "interpolating poses");
+                stats.pose_service.store(true, Ordering::Relaxed);
+                Some(Box::new(source))
+            }
+        })
+    }
 }
 
 /// How a run ends.
@@ -86,6 +128,7 @@ impl Daemon {
     pub fn start(config: &DaemonConfig, setup: BoardSetup, limits: RunLimits) -> Result<Daemon, DaemonError> {
         config.validate()?;
         let BoardSetup { mut board, rx_buffers, simulated, pose_source } = setup;
+        let pose_plan = PosePlan::choose(&config.pose, pose_source)?;
         let numerology = config.numerology.clone();
         board.configure(&BoardConfig {
             numerology: numerology.clone(),
@@ -95,7 +138,22 @@ impl Daemon {
         let waveform = SensingWaveform::fill_pattern(&numerology);
         waveform.write_burst(&numerology, board.tx_samples_mut());
         let grid = config.grid.resolve(&numerology)?;
-        let output_tables = OutputTables::new(&config.outputs, &grid);
+        let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
+        let output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns);
+        let calibration = match &config.sensing.calibration_file {
+            Some(path) => {
+                let table = crate::calibration::load(path, &numerology).map_err(DaemonError::Calibration)?;
+                info!(
+                    "calibration {}: background {}, pair gains {} (Tx->Rx delay {:.3} ns)",
+                    path.display(),
+                    if table.has_background() { "yes" } else { "no" },
+                    if table.has_pair_gains() { "yes" } else { "no" },
+                    table.tx_rx_delay_s * 1e9
+                );
+                Some(table)
+            }
+            None => None,
+        };
         let pipeline = Pipeline::new(
             &numerology,
             config.sensing.schedule,
@@ -103,6 +161,7 @@ impl Daemon {
             &waveform,
             config.sensing.window,
             grid,
+            calibration.as_ref(),
         );
 
         if let Some(warning) = config.realtime.lock_memory_if_configured() {
@@ -117,7 +176,7 @@ impl Daemon {
         }
 
         let (ready_tx, ready_rx) = bounded::<Result<String, PublishError>>(1);
-        let header_template = header_template(&pipeline, simulated);
+        let header_template = header_template(&pipeline, simulated, calibration.is_some());
         let grid_summary = {
             let g = pipeline.grid();
             format!(
@@ -137,13 +196,15 @@ impl Daemon {
             thread::Builder::new()
                 .name("rascene-proc".into())
                 .spawn(move || {
-                    let publishers = RadioFramePublisher::new(&prefix, pipeline.cells())
-                        .and_then(|p| output_tables.into_outputs(&prefix).map(|outputs| (p, outputs)));
-                    let (publisher, outputs) = match publishers {
-                        Ok((p, outputs)) => {
+                    let ports = RadioFramePublisher::new(&prefix, pipeline.cells()).and_then(|p| {
+                        let outputs = output_tables.into_outputs(&prefix)?;
+                        Ok((p, outputs, pose_plan.open(&prefix, &stats)?))
+                    });
+                    let (publisher, outputs, pose_source) = match ports {
+                        Ok((p, outputs, pose_source)) => {
                             info!(services = ?outputs.services(), "publishing derived outputs");
                             let _ = ready_tx.send(Ok(p.service().to_string()));
-                            (p, outputs)
+                            (p, outputs, pose_source)
                         }
                         Err(e) => {
                             let _ = ready_tx.send(Err(e));
@@ -242,9 +303,9 @@ impl Drop for Daemon {
     }
 }
 
-fn header_template(pipeline: &Pipeline, simulated: bool) -> RadioFrameHeader {
+fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: bool) -> RadioFrameHeader {
     let g = pipeline.grid();
-    let flags = if simulated { FLAG_SIMULATED } else { 0 };
+    let flags = if simulated { FLAG_SIMULATED } else { 0 } | if calibrated { FLAG_CALIBRATED } else { 0 };
     RadioFrameHeader {
         flags,
         dims: [g.n_range as u32, g.n_elevation as u32, g.n_azimuth as u32],
@@ -359,15 +420,28 @@ fn processing_loop(
         if info.clipped_samples > 0 {
             header.flags |= FLAG_ADC_CLIPPED;
         }
-        if let Some(pose) = pose_source.as_mut().and_then(|s| s.pose(&info)) {
-            header.position_m = pose.position_m;
-            header.orientation_xyzw = pose.orientation_xyzw;
-            header.flags |= FLAG_POSE_VALID;
-        }
         let result = publisher.publish(header, |cells, h| {
             let s = pipeline.process(job.buffer.as_slice(), cells);
             h.peak = s.peak;
             h.noise_floor = s.noise_floor;
+            // Looked up after the DSP, the latest moment before the outputs need it: a tracker's
+            // pose of this frame's time has had the acquisition and processing time to arrive.
+            if let Some(source) = pose_source.as_mut() {
+                match source.pose(&info) {
+                    Some(pose) => {
+                        h.position_m = pose.position_m;
+                        h.orientation_xyzw = pose.orientation_xyzw;
+                        h.flags |= FLAG_POSE_VALID;
+                    }
+                    None => {
+                        stats.frames_without_pose.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                if let Some(c) = source.counters() {
+                    stats.poses_accepted.store(c.accepted, Ordering::Relaxed);
+                    stats.poses_rejected.store(c.rejected(), Ordering::Relaxed);
+                }
+            }
             // SAFETY: `Pipeline::process` writes every cell (its contract, checked by its
             // tests), and `MaybeUninit<f32>` has the layout of `f32`.
             let cells = unsafe { std::slice::from_raw_parts(cells.as_ptr().cast::<f32>(), cells.len()) };

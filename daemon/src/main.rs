@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use rascened::calibration::{self, CalibrationStep};
 use rascened::config::{DaemonConfig, SimPacing};
 use rascened::daemon::{Daemon, RunLimits};
 use rascened::hardware::open_hardware_board;
@@ -18,23 +19,80 @@ use tracing::{error, info};
 #[command(name = "rascened", version, about)]
 struct Cli {
     /// Run on the built-in simulated board instead of the hardware (`[linux]` in the config).
-    #[arg(long)]
+    #[arg(long, global = true)]
     sim: bool,
     /// Scene file for --sim (TOML); default: a room with a few objects.
-    #[arg(long, value_name = "FILE", requires = "sim")]
+    #[arg(long, value_name = "FILE", requires = "sim", global = true)]
     scene: Option<PathBuf>,
     /// Stop with exit status 0 after N published frames.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     frames: Option<u64>,
     /// Configuration file (TOML); see deploy/rascened.toml for every key.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", global = true)]
     config: Option<PathBuf>,
     /// Prefix of the iceoryx2 service names (overrides publish.service_prefix).
     #[arg(long, value_name = "PREFIX")]
     service_prefix: Option<String>,
     /// Simulated frame pacing (overrides sim.pacing): real-time, or fast (as fast as processed).
-    #[arg(long, value_name = "MODE", requires = "sim")]
+    #[arg(long, value_name = "MODE", requires = "sim", global = true)]
     pacing: Option<PacingArg>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum Command {
+    /// Measure a calibration file (proto/CALIBRATION.md) instead of sensing: first
+    /// `background` with nothing in front of the array, then `reflector` with a corner
+    /// reflector at a known position. Point `[sensing] calibration_file` at the result.
+    Calibrate {
+        #[command(subcommand)]
+        step: CalibrateStep,
+        /// Frames to average.
+        #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=100_000), global = true)]
+        calibration_frames: u32,
+    },
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum CalibrateStep {
+    /// The background (Tx->Rx leakage, static echoes) of an empty scene: absorber in front of
+    /// the array, or an anechoic room.
+    Background {
+        /// Where to write the calibration.
+        #[arg(long, value_name = "FILE")]
+        output: PathBuf,
+    },
+    /// Pair gains and the Tx->Rx timing offset from a corner reflector, the background of an
+    /// earlier `background` step removed.
+    Reflector {
+        /// The reflector's phase centre (a trihedral's apex), sensor frame, m: x,y,z.
+        #[arg(long, value_name = "X,Y,Z", value_parser = parse_position)]
+        position: [f64; 3],
+        /// The calibration file of the background step (its background is kept).
+        #[arg(long, value_name = "FILE")]
+        background: Option<PathBuf>,
+        /// Where to write the calibration (may be the --background file).
+        #[arg(long, value_name = "FILE")]
+        output: PathBuf,
+    },
+}
+
+/// "x,y,z" in metres, each within 100 m.
+fn parse_position(text: &str) -> Result<[f64; 3], String> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().map_err(|e| format!("{v:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    let position: [f64; 3] =
+        values.try_into().map_err(|v: Vec<f64>| format!("{} coordinates; expected 3 (x,y,z in m)", v.len()))?;
+    if position.iter().any(|c| !c.is_finite() || c.abs() > 100.0) {
+        return Err(format!("{position:?}: each coordinate must be finite and within 100 m"));
+    }
+    if position[1] <= 0.0 {
+        return Err(format!("{position:?}: the reflector must be in front of the array (y > 0)"));
+    }
+    Ok(position)
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -94,6 +152,16 @@ fn run(cli: Cli) -> Result<(), String> {
     } else {
         open_hardware_board(&config).map_err(|e| format!("{e} (without hardware, run with --sim)"))?
     };
+    if let Some(Command::Calibrate { step, calibration_frames }) = &cli.command {
+        let (step, base, output) = match step {
+            CalibrateStep::Background { output } => (CalibrationStep::Background, None, output),
+            CalibrateStep::Reflector { position, background, output } => {
+                (CalibrationStep::Reflector { position_m: *position }, background.as_deref(), output)
+            }
+        };
+        calibration::run(&config, setup, &step, *calibration_frames, base, output)?;
+        return Ok(());
+    }
     let daemon = Daemon::start(&config, setup, RunLimits { max_frames: cli.frames }).map_err(|e| e.to_string())?;
 
     let runtime = tokio::runtime::Builder::new_current_thread()

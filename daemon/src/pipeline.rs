@@ -3,6 +3,7 @@
 use std::mem::MaybeUninit;
 
 use nalgebra::DMatrix;
+use rascene_proto::calibration::CalibrationTable;
 use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::schedule::FrameSchedule;
@@ -12,6 +13,18 @@ use crate::dsp::cir::CirExtractor;
 use crate::dsp::grid::Grid;
 use crate::dsp::tx::SensingWaveform;
 use crate::dsp::window::RangeWindow;
+
+/// Operations per frame ([`Pipeline::arithmetic_per_frame`]); FFTs counted as 5 N log2 N.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Arithmetic {
+    pub forward_ffts: usize,
+    pub inverse_ffts: usize,
+    pub fft_flops: f64,
+    pub equalisation_flops: f64,
+    pub beamforming_flops: f64,
+    /// Square roots (one per cell).
+    pub magnitudes: usize,
+}
 
 pub struct Pipeline {
     grid: Grid,
@@ -28,10 +41,18 @@ impl Pipeline {
         waveform: &SensingWaveform,
         window: RangeWindow,
         grid: Grid,
+        calibration: Option<&CalibrationTable>,
     ) -> Self {
         let virtual_array = VirtualArray::new(geometry);
-        let cir =
-            CirExtractor::new(numerology, schedule, waveform, window, &virtual_array, grid.first_bin, grid.n_range);
+        let cir = CirExtractor::new(
+            numerology,
+            schedule,
+            waveform,
+            window,
+            &virtual_array,
+            grid.first_bin..grid.first_bin + grid.n_range,
+            calibration,
+        );
         let beamformer = Beamformer::new(&grid, &virtual_array, numerology.wavelength_m());
         let virtual_cir = beamformer.input_matrix();
         Pipeline { grid, cir, beamformer, virtual_cir }
@@ -43,6 +64,21 @@ impl Pipeline {
 
     pub fn cells(&self) -> usize {
         self.beamformer.cells()
+    }
+
+    /// The arithmetic of one frame, for comparison with a machine's floor.
+    pub fn arithmetic_per_frame(&self) -> Arithmetic {
+        let (forward_ffts, inverse_ffts, fft_size, equalised) = self.cir.transforms_per_frame();
+        let fft_flops = 5.0 * fft_size as f64 * (fft_size as f64).log2();
+        Arithmetic {
+            forward_ffts,
+            inverse_ffts,
+            fft_flops: fft_flops * (forward_ffts + inverse_ffts) as f64,
+            // A complex multiply (6) and an addition into the virtual element (2).
+            equalisation_flops: 8.0 * equalised as f64,
+            beamforming_flops: self.beamformer.flops_per_frame(),
+            magnitudes: self.cells(),
+        }
     }
 
     /// Processes one frame burst into `out` (every cell written).
@@ -153,8 +189,26 @@ mod tests {
     }
 
     fn run_schedule(s: &Setup, schedule: FrameSchedule, grid: GridConfig, burst: &[u8]) -> (Grid, Vec<f32>) {
+        run_calibrated(s, schedule, grid, burst, None)
+    }
+
+    fn run_calibrated(
+        s: &Setup,
+        schedule: FrameSchedule,
+        grid: GridConfig,
+        burst: &[u8],
+        calibration: Option<&CalibrationTable>,
+    ) -> (Grid, Vec<f32>) {
         let grid = grid.resolve(&s.numerology).unwrap();
-        let mut p = Pipeline::new(&s.numerology, schedule, &s.geometry, &s.waveform, RangeWindow::Hann, grid.clone());
+        let mut p = Pipeline::new(
+            &s.numerology,
+            schedule,
+            &s.geometry,
+            &s.waveform,
+            RangeWindow::Hann,
+            grid.clone(),
+            calibration,
+        );
         let mut out = vec![std::mem::MaybeUninit::new(f32::NAN); p.cells()];
         p.process(burst, &mut out);
         // SAFETY: MaybeUninit<f32> and f32 share their layout, and every element was initialised above.
@@ -261,5 +315,62 @@ mod tests {
         let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max) / peak;
         // Only the int16 rounding of the two bursts differs.
         assert!(worst <= 1e-3, "largest difference relative to the frame peak: {worst:e}");
+    }
+
+    #[test]
+    fn calibration_undoes_background_pair_gains_and_delay_for_both_schedules() {
+        use rascene_proto::calibration::{HAS_BACKGROUND, HAS_PAIR_GAINS};
+        let s = setup();
+        let n = &s.numerology;
+        let truth = pair_spectra(&s, &[([0.8, 2.5, -0.4], 1.0), ([-1.2, 4.0, 0.9], 0.6)]);
+        // A board with a leakage 30 dB over the echoes, random pair gains, and no delay (the
+        // leakage's residual stays in the grid) or a 2.7 ns one.
+        for delay_s in [0.0, 2.7e-9] {
+            let mut table = CalibrationTable::empty(n, 256);
+            table.flags = HAS_BACKGROUND | HAS_PAIR_GAINS;
+            table.tx_rx_delay_s = delay_s;
+            let mut measured = truth.clone();
+            for (pair, spectrum) in measured.iter_mut().enumerate() {
+                let gain = Complex64::from_polar(0.5 + (pair % 7) as f64 * 0.15, pair as f64 * 2.399);
+                table.pair_gain[pair] = {
+                    let w = 1.0 / gain;
+                    rascene_proto::Complex32::new(w.re as f32, w.im as f32)
+                };
+                for (i, h) in spectrum.iter_mut().enumerate() {
+                    let leakage = Complex64::from_polar(30.0, pair as f64 * 0.7 + i as f64 * 1e-3);
+                    let ramp =
+                        Complex64::from_polar(1.0, -2.0 * std::f64::consts::PI * n.subcarrier_baseband_hz(i) * delay_s);
+                    *h = leakage + *h * gain * ramp;
+                    table.background.push(rascene_proto::Complex32::new(leakage.re as f32, leakage.im as f32));
+                }
+            }
+            table.validate().unwrap();
+            let ideal = burst_samples(&s, FrameSchedule::OneHot, &truth);
+            let one_hot = burst_samples(&s, FrameSchedule::OneHot, &measured);
+            let hadamard = burst_samples(&s, FrameSchedule::Hadamard, &measured);
+            let scale = |b: &[Complex64]| 20000.0 / b.iter().map(|v| v.re.abs().max(v.im.abs())).fold(0.0, f64::max);
+            let grid = GridConfig::default();
+            let (_, want) = run_schedule(&s, FrameSchedule::OneHot, grid.clone(), &quantise(&ideal, scale(&ideal)));
+            let peak = want.iter().cloned().fold(0.0f32, f32::max);
+            for (schedule, burst) in [(FrameSchedule::OneHot, &one_hot), (FrameSchedule::Hadamard, &hadamard)] {
+                let k = scale(burst);
+                let (_, raw) = run_calibrated(&s, schedule, grid.clone(), &quantise(burst, k), None);
+                // A measured background is in the pipeline's units, Y / X: the burst's scale times
+                // the FFT's gain N.
+                let mut measured_table = table.clone();
+                for b in &mut measured_table.background {
+                    *b *= (k * n.fft_size as f64) as f32;
+                }
+                let (_, got) = run_calibrated(&s, schedule, grid.clone(), &quantise(burst, k), Some(&measured_table));
+                // Same scale as `want`: the bursts were quantised with different factors.
+                let ratio = (scale(&ideal) / k) as f32;
+                let relative = |cells: &[f32]| {
+                    want.iter().zip(cells).map(|(a, b)| (a - b * ratio).abs()).fold(0.0f32, f32::max) / peak
+                };
+                assert!(relative(&raw) > 0.5, "{schedule:?}: the impairments must matter");
+                // int16 rounding of a burst dominated by the leakage (30 dB above the echoes).
+                assert!(relative(&got) <= 1e-3, "{schedule:?}, {delay_s} s: {:e} of the peak", relative(&got));
+            }
+        }
     }
 }

@@ -24,6 +24,21 @@ pub enum PublishError {
     Send { service: String, detail: String },
 }
 
+/// The [`PublishError::Setup`] of `service`: `what` failed with `error`.
+pub(crate) fn setup_error(service: &str, what: &'static str, error: &dyn Debug) -> PublishError {
+    PublishError::Setup { service: service.to_string(), what, detail: format!("{error:?}") }
+}
+
+/// The daemon's iceoryx2 node (signals are the daemon's to handle) and the name of `service`.
+pub(crate) fn node_and_name(service: &str) -> Result<(Node<ipc::Service>, ServiceName), PublishError> {
+    let name: ServiceName = service.try_into().map_err(|e| setup_error(service, "invalid service name", &e))?;
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| setup_error(service, "cannot create the iceoryx2 node", &e))?;
+    Ok((node, name))
+}
+
 /// The publisher of one output: samples of up to `max_len` values `T` with header `H`.
 pub struct SamplePublisher<T: Debug + ZeroCopySend + 'static, H: Debug + Default + ZeroCopySend + 'static> {
     service: String,
@@ -50,15 +65,9 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + Default + ZeroCopySend + 'sta
     /// at most `max_len` values.
     pub fn create(prefix: &str, suffix: &str, max_len: usize) -> Result<Self, PublishError> {
         let service = service_name(prefix, suffix);
-        let setup = |what: &'static str| {
-            let service = service.clone();
-            move |e: &dyn std::fmt::Debug| PublishError::Setup { service, what, detail: format!("{e:?}") }
-        };
-        let name: ServiceName = service.as_str().try_into().map_err(|e| setup("invalid service name")(&e))?;
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| setup("cannot create the iceoryx2 node")(&e))?;
+        let (node, name) = node_and_name(&service)?;
+        let service_name = service.as_str();
+        let setup = |what| move |e: &dyn Debug| setup_error(service_name, what, e);
         // A daemon killed with SIGKILL leaves its node behind; remove it so its service can be reused.
         let _ = node.try_cleanup_dead_nodes();
         let frames = node

@@ -31,6 +31,6 @@ pub fn open_sim_board(config: &DaemonConfig, scene: Scene) -> Result<(BoardSetup
     let frame_bytes = config.numerology.frame_samples() * rascene_proto::regmap::dma::BYTES_PER_SAMPLE;
     let driver = Board::open(board_parts(&board, frame_bytes))?;
     let rx_buffers = (0..config.board.rx_buffers).map(|_| rx_buffer(&board, frame_bytes)).collect();
-    let pose_source = Some(Box::new(SimGroundTruth(board.clone())) as Box<dyn PoseSource>);
+    let pose_source = Some(Box::new(SimGroundTruth(board.clone())) as Box<dyn PoseSource + Send>);
     Ok((BoardSetup { board: driver, rx_buffers, simulated: true, pose_source }, board))
 }

@@ -19,6 +19,14 @@ pub struct Stats {
     pub publish_errors: AtomicU64,
     pub rf_on: AtomicBool,
     pub rf_reenabled: AtomicU64,
+    /// Set when poses come from `<prefix>/pose` (the status line then reports them).
+    pub pose_service: AtomicBool,
+    /// Poses received on `<prefix>/pose` and kept.
+    pub poses_accepted: AtomicU64,
+    /// Poses received and refused (bad header, non-finite, not a unit quaternion, out of order).
+    pub poses_rejected: AtomicU64,
+    /// Published frames whose pose source had no pose for them.
+    pub frames_without_pose: AtomicU64,
     driver: Mutex<DriverCounters>,
     latencies: Mutex<LatencyRing>,
 }
@@ -45,6 +53,10 @@ pub struct StatsSnapshot {
     pub publish_errors: u64,
     pub rf_on: bool,
     pub rf_reenabled: u64,
+    pub pose_service: bool,
+    pub poses_accepted: u64,
+    pub poses_rejected: u64,
+    pub frames_without_pose: u64,
     pub driver: DriverCounters,
     /// Frame start to publish, µs: median and maximum over the recent window.
     pub latency_p50_us: u32,
@@ -83,6 +95,10 @@ impl Stats {
             publish_errors: self.publish_errors.load(Relaxed),
             rf_on: self.rf_on.load(Relaxed),
             rf_reenabled: self.rf_reenabled.load(Relaxed),
+            pose_service: self.pose_service.load(Relaxed),
+            poses_accepted: self.poses_accepted.load(Relaxed),
+            poses_rejected: self.poses_rejected.load(Relaxed),
+            frames_without_pose: self.frames_without_pose.load(Relaxed),
             driver: *self.driver.lock().unwrap_or_else(|p| p.into_inner()),
             latency_p50_us,
             latency_max_us,
@@ -110,10 +126,18 @@ impl StatsSnapshot {
     /// The one-line status, given the frames published since the previous line and its interval.
     pub fn status_line(&self, frames_per_s: f64) -> String {
         let d = &self.driver;
+        let pose = if self.pose_service {
+            format!(
+                " | poses {} (rejected {}), frames without pose {}",
+                self.poses_accepted, self.poses_rejected, self.frames_without_pose
+            )
+        } else {
+            String::new()
+        };
         format!(
             "{frames_per_s:.1} frames/s | latency p50 {:.1} ms max {:.1} ms | processing p50 {:.1} ms max {:.1} ms | \
              dropped {} (processing behind {}, lost {}) | faults {} (timeouts {}, dma {}, core {}, short {}, missed irq {}) | \
-             RF {}",
+             RF {}{pose}",
             self.latency_p50_us as f64 / 1e3,
             self.latency_max_us as f64 / 1e3,
             self.processing_p50_us as f64 / 1e3,

@@ -5,7 +5,6 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::mem::MaybeUninit;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use rascene_driver::{Board, BoardConfig};
@@ -23,19 +22,23 @@ use rascened::sim_backend::{board_parts, rx_buffer};
 
 struct CountingAllocator;
 
-static TRACKED_ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
 thread_local! {
     static TRACKING: Cell<bool> = const { Cell::new(false) };
+    // Per thread: the tests run in parallel, and one test's allocations are not another's.
+    static TRACKED_ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn count_if_tracking() {
+    if TRACKING.with(Cell::get) {
+        TRACKED_ALLOCATIONS.with(|n| n.set(n.get() + 1));
+    }
 }
 
 // SAFETY: every call is forwarded unchanged to the system allocator; the counting touches only
-// an atomic and a const-initialised thread-local, neither of which allocates.
+// const-initialised thread-locals without destructors, which do not allocate.
 unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if TRACKING.with(Cell::get) {
-            TRACKED_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count_if_tracking();
         // SAFETY: the caller's contract for `alloc` is passed on as is.
         unsafe { System.alloc(layout) }
     }
@@ -46,9 +49,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if TRACKING.with(Cell::get) {
-            TRACKED_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count_if_tracking();
         // SAFETY: as for `alloc` and `dealloc`.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -59,18 +60,19 @@ static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 /// Allocations made by `f` on this thread.
 fn allocations_in(f: impl FnOnce()) -> u64 {
-    let before = TRACKED_ALLOCATIONS.load(Ordering::Relaxed);
+    let before = TRACKED_ALLOCATIONS.with(Cell::get);
     TRACKING.with(|t| t.set(true));
     f();
     TRACKING.with(|t| t.set(false));
-    TRACKED_ALLOCATIONS.load(Ordering::Relaxed) - before
+    TRACKED_ALLOCATIONS.with(Cell::get) - before
 }
 
 fn default_pipeline(numerology: &OfdmNumerology) -> (Pipeline, Vec<u8>) {
     let geometry = ArrayGeometry::default_for_wavelength(numerology.wavelength_m());
     let waveform = SensingWaveform::fill_pattern(numerology);
     let grid = GridConfig::default().resolve(numerology).unwrap();
-    let pipeline = Pipeline::new(numerology, FrameSchedule::OneHot, &geometry, &waveform, RangeWindow::Hann, grid);
+    let pipeline =
+        Pipeline::new(numerology, FrameSchedule::OneHot, &geometry, &waveform, RangeWindow::Hann, grid, None);
     let mut burst = vec![0u8; numerology.frame_samples() * 4];
     waveform.write_burst(numerology, &mut burst);
     (pipeline, burst)
@@ -176,4 +178,68 @@ fn the_drivers_frame_cycle_allocates_nothing() {
     });
     let allocations = clean_window.expect("a window of 10 frames without faults");
     assert_eq!(allocations, 0, "allocations in 10 wait/arm/kick cycles of the acquisition thread");
+}
+
+#[test]
+fn pose_interpolation_and_the_keyframe_window_allocate_nothing() {
+    use rascene_proto::pose::StampedPose;
+    use rascene_proto::radio_frame::FLAG_POSE_VALID;
+    use rascened::outputs::window::{FrameLayout, KeyframeWindow, WindowConfig};
+    use rascened::pose::{Lookup, PoseHistory};
+
+    const MS: u64 = 1_000_000;
+    let mut history = PoseHistory::new(64, 200 * MS);
+    let pose = |i: u64| StampedPose {
+        timestamp_ns: i * 7 * MS,
+        position_m: [i as f64 * 0.01, 0.0, 0.0],
+        orientation_xyzw: [0.0, 0.0, (i as f64 * 0.01).sin(), (i as f64 * 0.01).cos()],
+        ..StampedPose::default()
+    };
+    // Fill the ring first: from then on every push also drops the oldest pose.
+    for i in 0..64 {
+        history.push(&pose(i)).unwrap();
+    }
+    let mut found = 0;
+    let poses = allocations_in(|| {
+        for i in 64..264 {
+            history.push(&pose(i)).unwrap();
+            let _ = history.push(&pose(i - 1)); // refused, counted
+            if matches!(history.lookup(i * 7 * MS - 3 * MS), Lookup::Pose(_)) {
+                found += 1;
+            }
+        }
+    });
+    assert_eq!(found, 200);
+    assert_eq!(poses, 0, "allocations in 200 pose receptions and frame look-ups");
+
+    let layout = FrameLayout { content: 1, dims: [64, 64, 32], axis_start: [0.0; 3], axis_step: [0.12; 3] };
+    let mut window = KeyframeWindow::new(&WindowConfig { enabled: true, period_s: 0.5, frames: 5 }, layout, 100 * MS);
+    let frame_values = vec![1.5f32; layout.elements()];
+    let mut out = vec![MaybeUninit::<f32>::uninit(); window.max_len()];
+    let frame = |k: u64, window: &mut KeyframeWindow, out: &mut [MaybeUninit<f32>]| {
+        let header = RadioFrameHeader {
+            sequence: k,
+            hw_timestamp_ns: k * 100 * MS,
+            flags: FLAG_POSE_VALID,
+            ..Default::default()
+        };
+        if window.is_keyframe(header.hw_timestamp_ns) {
+            window.store(&header, |slot| {
+                for (s, v) in slot.iter_mut().zip(&frame_values) {
+                    s.write(*v);
+                }
+            });
+            let h = window.header();
+            window.write_payload(&mut out[..h.number_of_elements as usize]);
+        }
+    };
+    for k in 0..30 {
+        frame(k, &mut window, &mut out);
+    }
+    let windows = allocations_in(|| {
+        for k in 30..130 {
+            frame(k, &mut window, &mut out);
+        }
+    });
+    assert_eq!(windows, 0, "allocations in 100 frames of keyframe selection, 20 keyframes and their windows");
 }

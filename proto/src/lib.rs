@@ -9,21 +9,25 @@
 //! - [`geometry`]: the antenna element positions, as data;
 //! - [`regmap`]: the FPGA register map (the contract with the bitstream, see `REGISTER_MAP.md`)
 //!   and the Sivers transceiver's SPI framing;
-//! - [`radio_frame`], [`voxel_grid`], [`points`]: the shared-memory messages published per frame (see
-//!   `MESSAGES.md`).
+//! - [`calibration`]: the calibration file `rascened calibrate` writes (see `CALIBRATION.md`);
+//! - [`radio_frame`], [`voxel_grid`], [`points`], [`window`]: the shared-memory messages the daemon
+//!   publishes, and [`pose`]: the stamped sensor pose it reads (see `MESSAGES.md`).
 //!
 //! The simulator (`rascene-hwsim`) implements these contracts; the driver and daemon use them.
 //! Neither sees the other's code.
 
+pub mod calibration;
 pub mod error;
 pub mod geometry;
 pub mod modulation;
 pub mod numerology;
 pub mod points;
+pub mod pose;
 pub mod radio_frame;
 pub mod regmap;
 pub mod schedule;
 pub mod voxel_grid;
+pub mod window;
 
 pub use error::ConfigError;
 

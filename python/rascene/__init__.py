@@ -1,5 +1,7 @@
 """Python access to the radio frames of the Rascene sensing daemon `rascened`."""
 
+from . import pose, window
+
 from .radio_frame import (
     ADC_CLIPPED,
     CALIBRATED,
@@ -29,6 +31,8 @@ from .subscriber import (
 )
 
 __all__ = [
+    "pose",
+    "window",
     "ADC_CLIPPED",
     "CALIBRATED",
     "DEFAULT_PREFIX",

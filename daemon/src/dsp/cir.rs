@@ -2,7 +2,9 @@
 //! H(k) = Y(k) / X(k) on the valid subcarriers, range window, IFFT. Each pair's CIR is added
 //! into the virtual array element of its Tx/Rx pair (see [`super::beamformer::VirtualArray`]).
 //!
-//! One-hot symbols measure one pair each and are added as they come. Hadamard-coded symbols
+//! One-hot symbols measure one pair each. Since the IFFT is linear, their windowed spectra are
+//! added per virtual element and each virtual element is transformed once: 45 IFFTs per frame
+//! instead of 256 for the default array. Hadamard-coded symbols
 //! y_pq (Tx code p, Rx code q) are kept for the whole frame and decoded per range bin,
 //! h_ij = (1/256) sum_p sum_q H[p][i] H[q][j] y_pq, by a fast Walsh-Hadamard transform along
 //! each axis of the 16 x 16 code grid: 2 x 16 x 16 x 4 complex additions per range bin instead
@@ -17,10 +19,11 @@
 use std::sync::Arc;
 
 use nalgebra::DMatrix;
+use rascene_proto::calibration::CalibrationTable;
 use rascene_proto::geometry::ELEMENTS_PER_ARRAY;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::schedule::{sylvester_hadamard, Decoding, FrameSchedule};
-use rascene_proto::Complex32;
+use rascene_proto::{Complex32, Complex64};
 use rustfft::{Fft, FftPlanner};
 
 use super::beamformer::VirtualArray;
@@ -33,7 +36,14 @@ const PAIRS: usize = ELEMENTS_PER_ARRAY * ELEMENTS_PER_ARRAY;
 /// How symbol CIRs become pair CIRs.
 enum PairDecoding {
     /// Symbol s measures alone the pair of virtual element `symbol_virtual[s]`.
-    OnePairPerSymbol { symbol_virtual: Vec<usize> },
+    OnePairPerSymbol {
+        symbol_virtual: Vec<usize>,
+        /// Per virtual element, the sum of its pairs' windowed H over the valid subcarriers:
+        /// `virtual_spectra[element * valid + i]`.
+        virtual_spectra: Vec<Complex32>,
+        /// What `virtual_spectra` starts each frame from: minus the calibrated background.
+        virtual_start: Vec<Complex32>,
+    },
     /// Sylvester-Hadamard codes on both arrays ([`Decoding::Coded`]).
     WalshHadamard {
         /// The coded CIRs of the frame: `coded[s * n_range + bin]`.
@@ -42,6 +52,10 @@ enum PairDecoding {
         grid: Vec<Complex32>,
         /// Virtual element of pair i * 16 + j.
         pair_virtual: Vec<usize>,
+        /// Calibration per pair: the gain correction, and the background CIR over the range
+        /// bins (`[pair * n_range + bin]`, empty without a background).
+        pair_gain: Vec<Complex32>,
+        pair_background: Vec<Complex32>,
     },
 }
 
@@ -70,28 +84,56 @@ impl CirExtractor {
         waveform: &SensingWaveform,
         window: RangeWindow,
         virtual_array: &VirtualArray,
-        first_bin: usize,
-        n_range: usize,
+        range_bins: std::ops::Range<usize>,
+        calibration: Option<&CalibrationTable>,
     ) -> Self {
         let n = numerology.fft_size;
         let valid = numerology.valid_subcarriers;
-        assert!(first_bin + n_range <= n, "range bins inside the FFT");
-        let w = window.coefficients(valid);
+        let (first_bin, n_range) = (range_bins.start, range_bins.len());
+        assert!(range_bins.end <= n, "range bins inside the FFT");
+        let correction = Correction::new(numerology, window, calibration);
         let mut equaliser = Vec::with_capacity(numerology.symbols_per_frame * valid);
+        let one_pair_per_symbol = matches!(schedule.decoding(), Decoding::OnePairPerSymbol);
         for s in 0..numerology.symbols_per_frame {
-            for (x, wk) in waveform.symbol(s).iter().zip(&w) {
-                equaliser.push(x.conj() / x.norm_sqr() * (*wk / valid as f32));
+            // One-hot symbols carry their pair's gain correction; coded ones get it after decoding.
+            let pair =
+                schedule.pair_of_symbol(s).filter(|_| one_pair_per_symbol).map(|(tx, rx)| tx * ELEMENTS_PER_ARRAY + rx);
+            let gain = pair.map_or(Complex32::new(1.0, 0.0), |p| correction.pair_gain[p]);
+            for (x, common) in waveform.symbol(s).iter().zip(&correction.per_subcarrier) {
+                equaliser.push(x.conj() / x.norm_sqr() * common * gain);
             }
         }
         let decoding = match schedule.decoding() {
-            Decoding::OnePairPerSymbol => PairDecoding::OnePairPerSymbol {
-                symbol_virtual: (0..numerology.symbols_per_frame)
-                    .map(|s| {
-                        let (tx, rx) = schedule.pair_of_symbol(s).expect("the schedule measures one pair per symbol");
-                        virtual_array.element_of_pair(tx, rx)
-                    })
-                    .collect(),
-            },
+            Decoding::OnePairPerSymbol => {
+                let symbol_pairs: Vec<(usize, usize)> = (0..numerology.symbols_per_frame)
+                    .map(|s| schedule.pair_of_symbol(s).expect("the schedule measures one pair per symbol"))
+                    .collect();
+                // Each symbol's background, corrected as its measurement is, summed per virtual
+                // element: the frame's sums start from minus this.
+                let mut virtual_start = vec![Complex32::new(0.0, 0.0); virtual_array.len() * valid];
+                if let Some(background) = correction.background {
+                    for &(tx, rx) in &symbol_pairs {
+                        let pair = tx * ELEMENTS_PER_ARRAY + rx;
+                        let element = virtual_array.element_of_pair(tx, rx);
+                        let start = &mut virtual_start[element * valid..(element + 1) * valid];
+                        for ((v, b), common) in start
+                            .iter_mut()
+                            .zip(&background[pair * valid..(pair + 1) * valid])
+                            .zip(&correction.per_subcarrier)
+                        {
+                            *v -= b * common * correction.pair_gain[pair];
+                        }
+                    }
+                }
+                PairDecoding::OnePairPerSymbol {
+                    symbol_virtual: symbol_pairs
+                        .iter()
+                        .map(|&(tx, rx)| virtual_array.element_of_pair(tx, rx))
+                        .collect(),
+                    virtual_spectra: virtual_start.clone(),
+                    virtual_start,
+                }
+            }
             Decoding::Coded { tx_codes, rx_codes } => {
                 assert!(
                     *tx_codes == sylvester_hadamard() && *rx_codes == sylvester_hadamard(),
@@ -104,6 +146,8 @@ impl CirExtractor {
                     pair_virtual: (0..PAIRS)
                         .map(|pair| virtual_array.element_of_pair(pair / ELEMENTS_PER_ARRAY, pair % ELEMENTS_PER_ARRAY))
                         .collect(),
+                    pair_gain: correction.pair_gain.clone(),
+                    pair_background: Vec::new(),
                 }
             }
         };
@@ -111,6 +155,24 @@ impl CirExtractor {
         let fft = planner.plan_fft_forward(n);
         let ifft = planner.plan_fft_inverse(n);
         let scratch_len = fft.get_inplace_scratch_len().max(ifft.get_inplace_scratch_len());
+        let mut decoding = decoding;
+        if let (PairDecoding::WalshHadamard { pair_background, .. }, Some(background)) =
+            (&mut decoding, correction.background)
+        {
+            // Each pair's background CIR over the range bins, corrected as its decoded CIR is
+            // before the gain (the gain multiplies the difference).
+            let bins = numerology.valid_bins();
+            let mut cir = vec![Complex32::new(0.0, 0.0); n];
+            let mut scratch = vec![Complex32::new(0.0, 0.0); scratch_len];
+            for pair_b in background.chunks_exact(valid) {
+                cir.fill(Complex32::new(0.0, 0.0));
+                for ((&bin, b), common) in bins.iter().zip(pair_b).zip(&correction.per_subcarrier) {
+                    cir[bin] = b * common;
+                }
+                fill_dc_and_transform(&mut cir, &*ifft, &mut scratch);
+                pair_background.extend_from_slice(&cir[first_bin..first_bin + n_range]);
+            }
+        }
         CirExtractor {
             fft_size: n,
             cyclic_prefix: numerology.cyclic_prefix,
@@ -129,6 +191,15 @@ impl CirExtractor {
         }
     }
 
+    /// Forward FFTs, inverse FFTs, their size, and equalised subcarriers per frame.
+    pub fn transforms_per_frame(&self) -> (usize, usize, usize, usize) {
+        let inverse = match &self.decoding {
+            PairDecoding::OnePairPerSymbol { .. } => self.n_virtual,
+            PairDecoding::WalshHadamard { .. } => self.symbols,
+        };
+        (self.symbols, inverse, self.fft_size, self.symbols * self.valid_bins.len())
+    }
+
     /// Extracts every symbol's CIR from `rx` (the frame burst, int16 I/Q little-endian) and sums
     /// them per virtual element into `g`: rows 0..V real parts, V..2V imaginary parts, one column
     /// per range bin.
@@ -138,46 +209,107 @@ impl CirExtractor {
         g.fill(0.0);
         let symbol_bytes = (self.fft_size + self.cyclic_prefix) * 4;
         let valid = self.valid_bins.len();
+        if let PairDecoding::OnePairPerSymbol { virtual_spectra, virtual_start, .. } = &mut self.decoding {
+            virtual_spectra.copy_from_slice(virtual_start);
+        }
         for s in 0..self.symbols {
             let body = &rx[s * symbol_bytes + self.cyclic_prefix * 4..(s + 1) * symbol_bytes];
             for (x, b) in self.spectrum.iter_mut().zip(body.chunks_exact(4)) {
                 *x = Complex32::new(i16::from_le_bytes([b[0], b[1]]) as f32, i16::from_le_bytes([b[2], b[3]]) as f32);
             }
             self.fft.process_with_scratch(&mut self.spectrum, &mut self.scratch);
-            self.cir.fill(Complex32::new(0.0, 0.0));
             let eq = &self.equaliser[s * valid..(s + 1) * valid];
-            for (&bin, e) in self.valid_bins.iter().zip(eq) {
-                self.cir[bin] = self.spectrum[bin] * e;
-            }
-            self.cir[0] = (self.cir[1] + self.cir[self.fft_size - 1]) * 0.5;
-            self.ifft.process_with_scratch(&mut self.cir, &mut self.scratch);
-            let h = &self.cir[self.first_bin..self.first_bin + self.n_range];
             match &mut self.decoding {
-                PairDecoding::OnePairPerSymbol { symbol_virtual } => {
-                    let element = symbol_virtual[s];
-                    for (bin, value) in h.iter().enumerate() {
-                        g[(element, bin)] += value.re;
-                        g[(v + element, bin)] += value.im;
+                PairDecoding::OnePairPerSymbol { symbol_virtual, virtual_spectra, .. } => {
+                    let sum = &mut virtual_spectra[symbol_virtual[s] * valid..][..valid];
+                    for ((h, &bin), e) in sum.iter_mut().zip(&self.valid_bins).zip(eq) {
+                        *h += self.spectrum[bin] * e;
                     }
                 }
                 PairDecoding::WalshHadamard { coded, .. } => {
-                    coded[s * self.n_range..(s + 1) * self.n_range].copy_from_slice(h);
+                    self.cir.fill(Complex32::new(0.0, 0.0));
+                    for (&bin, e) in self.valid_bins.iter().zip(eq) {
+                        self.cir[bin] = self.spectrum[bin] * e;
+                    }
+                    fill_dc_and_transform(&mut self.cir, &*self.ifft, &mut self.scratch);
+                    coded[s * self.n_range..(s + 1) * self.n_range]
+                        .copy_from_slice(&self.cir[self.first_bin..self.first_bin + self.n_range]);
                 }
             }
         }
-        if let PairDecoding::WalshHadamard { coded, grid, pair_virtual } = &mut self.decoding {
-            for bin in 0..self.n_range {
-                for (y, symbol) in grid.iter_mut().zip(coded.chunks_exact(self.n_range)) {
-                    *y = symbol[bin];
+        match &mut self.decoding {
+            PairDecoding::OnePairPerSymbol { virtual_spectra, .. } => {
+                for (element, sum) in virtual_spectra.chunks_exact(valid).enumerate() {
+                    self.cir.fill(Complex32::new(0.0, 0.0));
+                    for (&bin, h) in self.valid_bins.iter().zip(sum) {
+                        self.cir[bin] = *h;
+                    }
+                    fill_dc_and_transform(&mut self.cir, &*self.ifft, &mut self.scratch);
+                    for (bin, value) in self.cir[self.first_bin..self.first_bin + self.n_range].iter().enumerate() {
+                        g[(element, bin)] = value.re;
+                        g[(v + element, bin)] = value.im;
+                    }
                 }
-                decode_hadamard_grid(grid);
-                for (h, &element) in grid.iter().zip(pair_virtual.iter()) {
-                    g[(element, bin)] += h.re;
-                    g[(v + element, bin)] += h.im;
+            }
+            PairDecoding::WalshHadamard { coded, grid, pair_virtual, pair_gain, pair_background } => {
+                for bin in 0..self.n_range {
+                    for (y, symbol) in grid.iter_mut().zip(coded.chunks_exact(self.n_range)) {
+                        *y = symbol[bin];
+                    }
+                    decode_hadamard_grid(grid);
+                    for (pair, (h, &element)) in grid.iter().zip(pair_virtual.iter()).enumerate() {
+                        let background =
+                            pair_background.get(pair * self.n_range + bin).copied().unwrap_or(Complex32::new(0.0, 0.0));
+                        let h = (h - background) * pair_gain[pair];
+                        g[(element, bin)] += h.re;
+                        g[(v + element, bin)] += h.im;
+                    }
                 }
             }
         }
     }
+}
+
+/// The calibration as the extractor applies it (see `rascene_proto::calibration`).
+struct Correction<'a> {
+    /// Per valid subcarrier: window / V times the timing ramp exp(+j 2 pi f tau).
+    per_subcarrier: Vec<Complex32>,
+    /// w_p (1 without a reflector measurement).
+    pair_gain: Vec<Complex32>,
+    background: Option<&'a [Complex32]>,
+}
+
+impl<'a> Correction<'a> {
+    fn new(numerology: &OfdmNumerology, window: RangeWindow, calibration: Option<&'a CalibrationTable>) -> Self {
+        let valid = numerology.valid_subcarriers;
+        let delay_s = calibration.filter(|c| c.has_pair_gains()).map_or(0.0, |c| c.tx_rx_delay_s);
+        let per_subcarrier = window
+            .coefficients(valid)
+            .iter()
+            .enumerate()
+            .map(|(i, w)| {
+                let ramp = Complex64::from_polar(
+                    1.0,
+                    2.0 * std::f64::consts::PI * numerology.subcarrier_baseband_hz(i) * delay_s,
+                );
+                Complex32::new(ramp.re as f32, ramp.im as f32) * (*w / valid as f32)
+            })
+            .collect();
+        let pair_gain = match calibration.filter(|c| c.has_pair_gains()) {
+            Some(c) => c.pair_gain.clone(),
+            None => vec![Complex32::new(1.0, 0.0); PAIRS],
+        };
+        let background = calibration.filter(|c| c.has_background()).map(|c| c.background.as_slice());
+        Correction { per_subcarrier, pair_gain, background }
+    }
+}
+
+/// The CIR of one windowed spectrum (valid subcarriers in place, the rest zero) in `cir`:
+/// the empty DC subcarrier filled from its neighbours (module docs), then the IFFT.
+fn fill_dc_and_transform(cir: &mut [Complex32], ifft: &dyn Fft<f32>, scratch: &mut [Complex32]) {
+    let n = cir.len();
+    cir[0] = (cir[1] + cir[n - 1]) * 0.5;
+    ifft.process_with_scratch(cir, scratch);
 }
 
 /// y_pq at `grid[p * 16 + q]` -> h_ij = (1/256) sum_p sum_q H[p][i] H[q][j] y_pq at `grid[i * 16 + j]`,

@@ -1,16 +1,20 @@
 //! The outputs derived from each radio frame, each on its own iceoryx2 service with the radio
 //! frame's QoS (layouts in `proto/MESSAGES.md`):
 //! - [`voxel_grid`]: `<prefix>/voxel_grid`, the frame resampled onto a Cartesian grid;
-//! - [`points`]: `<prefix>/points`, the frame's CFAR detections as a point cloud.
+//! - [`points`]: `<prefix>/points`, the frame's CFAR detections as a point cloud;
+//! - [`window`]: `<prefix>/window`, at every keyframe the last keyframes' voxel grids (or radio
+//!   frames) with their poses and relative transforms.
 //!
-//! Tables are built once at start; per frame nothing allocates.
+//! Tables and the window's ring are built once at start; per frame nothing allocates.
 
 pub mod points;
 pub mod voxel_grid;
+pub mod window;
 
 use rascene_proto::points::{Point, PointsHeader, POINTS_SERVICE};
 use rascene_proto::radio_frame::RadioFrameHeader;
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
+use rascene_proto::window::{WindowHeader, CONTENT_VOXEL_GRID, WINDOW_SERVICE};
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
@@ -18,6 +22,7 @@ use crate::dsp::grid::Grid;
 use crate::publisher::{PublishError, SamplePublisher};
 use points::{PointDetector, PointsConfig};
 use voxel_grid::{VoxelGridConfig, VoxelResampler};
+use window::{FrameLayout, KeyframeWindow, WindowConfig};
 
 /// `[outputs]` in the config file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -25,12 +30,14 @@ use voxel_grid::{VoxelGridConfig, VoxelResampler};
 pub struct OutputsConfig {
     pub voxel_grid: VoxelGridConfig,
     pub points: PointsConfig,
+    pub window: WindowConfig,
 }
 
 impl OutputsConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.voxel_grid.validate()?;
-        self.points.validate()
+        self.points.validate()?;
+        self.window.validate()
     }
 }
 
@@ -38,10 +45,12 @@ impl OutputsConfig {
 pub struct OutputTables {
     voxel_grid: Option<(VoxelResampler, VoxelGridHeader)>,
     points: Option<(PointDetector, PointsHeader)>,
+    window: Option<KeyframeWindow>,
 }
 
 impl OutputTables {
-    pub fn new(config: &OutputsConfig, grid: &Grid) -> Self {
+    /// The tables of the enabled outputs of frames `frame_period_ns` apart (board clock).
+    pub fn new(config: &OutputsConfig, grid: &Grid, frame_period_ns: u64) -> Self {
         let voxel_grid = config
             .voxel_grid
             .enabled
@@ -54,7 +63,15 @@ impl OutputTables {
             };
             (PointDetector::new(&config.points, grid), template)
         });
-        OutputTables { voxel_grid, points }
+        // The window carries what the network consumes, the voxel grids, when they are made.
+        let window = config.window.enabled.then(|| {
+            let layout = match config.voxel_grid.enabled {
+                true => FrameLayout::voxel_grid(&config.voxel_grid),
+                false => FrameLayout::radio_frame(grid),
+            };
+            KeyframeWindow::new(&config.window, layout, frame_period_ns)
+        });
+        OutputTables { voxel_grid, points, window }
     }
 
     /// Creates the publishers (on the thread that will publish).
@@ -73,7 +90,14 @@ impl OutputTables {
             }
             None => None,
         };
-        Ok(Outputs { voxel_grid, points })
+        let window = match self.window {
+            Some(window) => {
+                let publisher = SamplePublisher::create(prefix, WINDOW_SERVICE, window.max_len())?;
+                Some(WindowOutput { window, publisher })
+            }
+            None => None,
+        };
+        Ok(Outputs { voxel_grid, points, window })
     }
 }
 
@@ -89,17 +113,25 @@ struct PointsOutput {
     publisher: SamplePublisher<Point, PointsHeader>,
 }
 
+struct WindowOutput {
+    window: KeyframeWindow,
+    publisher: SamplePublisher<f32, WindowHeader>,
+}
+
 /// The enabled outputs with their publishers.
 pub struct Outputs {
     voxel_grid: Option<VoxelGridOutput>,
     points: Option<PointsOutput>,
+    window: Option<WindowOutput>,
 }
 
 impl Outputs {
     /// Service names of the enabled outputs.
     pub fn services(&self) -> Vec<String> {
         let voxel_grid = self.voxel_grid.iter().map(|v| v.publisher.service());
-        voxel_grid.chain(self.points.iter().map(|p| p.publisher.service())).map(str::to_string).collect()
+        let points = self.points.iter().map(|p| p.publisher.service());
+        let window = self.window.iter().map(|w| w.publisher.service());
+        voxel_grid.chain(points).chain(window).map(str::to_string).collect()
     }
 
     /// Derives and publishes every enabled output of one radio frame (`cells`, its header
@@ -124,6 +156,23 @@ impl Outputs {
                 }
             });
             result = result.and(sent);
+        }
+        if let Some(w) = &mut self.window {
+            if w.window.is_keyframe(frame.hw_timestamp_ns) {
+                match &self.voxel_grid {
+                    Some(v) if w.window.layout().content == CONTENT_VOXEL_GRID => {
+                        w.window.store(frame, |slot| v.resampler.resample(cells, slot))
+                    }
+                    _ => w.window.store(frame, |slot| {
+                        for (s, c) in slot.iter_mut().zip(cells) {
+                            s.write(*c);
+                        }
+                    }),
+                }
+                let sent =
+                    w.publisher.publish_len(w.window.len(), w.window.header(), |out, _| w.window.write_payload(out));
+                result = result.and(sent);
+            }
         }
         result
     }
