@@ -209,12 +209,13 @@ fn main() {
     }
     let work = chain.pipeline.arithmetic_per_frame();
     println!(
-        "arithmetic per frame: FFTs {:.1} Mflop ({} forward + {} inverse of {}), equalisation {:.1} Mflop, \
+        "arithmetic per frame: FFTs {:.1} Mflop ({} forward of {} + {} inverse of {}), equalisation {:.1} Mflop, \
          beamforming {:.1} Mflop ({:.2} M real multiply-adds), magnitudes {:.1} M",
         work.fft_flops / 1e6,
         work.forward_ffts,
-        work.inverse_ffts,
         numerology.fft_size,
+        work.inverse_ffts,
+        work.inverse_fft_size,
         work.equalisation_flops / 1e6,
         work.beamforming_flops / 1e6,
         work.beamforming_flops / 2e6,

@@ -36,7 +36,7 @@ fn per_frame(c: &mut Criterion) {
         &waveform,
         RangeWindow::Hann,
         &virtual_array,
-        grid.first_bin..grid.first_bin + grid.n_range,
+        &grid,
         None,
     );
     let mut beamformer = Beamformer::new(&grid, &virtual_array, numerology.wavelength_m());

@@ -19,6 +19,7 @@ use crate::dsp::window::RangeWindow;
 pub struct Arithmetic {
     pub forward_ffts: usize,
     pub inverse_ffts: usize,
+    pub inverse_fft_size: usize,
     pub fft_flops: f64,
     pub equalisation_flops: f64,
     pub beamforming_flops: f64,
@@ -44,15 +45,7 @@ impl Pipeline {
         calibration: Option<&CalibrationTable>,
     ) -> Self {
         let virtual_array = VirtualArray::new(geometry);
-        let cir = CirExtractor::new(
-            numerology,
-            schedule,
-            waveform,
-            window,
-            &virtual_array,
-            grid.first_bin..grid.first_bin + grid.n_range,
-            calibration,
-        );
+        let cir = CirExtractor::new(numerology, schedule, waveform, window, &virtual_array, &grid, calibration);
         let beamformer = Beamformer::new(&grid, &virtual_array, numerology.wavelength_m());
         let virtual_cir = beamformer.input_matrix();
         Pipeline { grid, cir, beamformer, virtual_cir }
@@ -68,14 +61,16 @@ impl Pipeline {
 
     /// The arithmetic of one frame, for comparison with a machine's floor.
     pub fn arithmetic_per_frame(&self) -> Arithmetic {
-        let (forward_ffts, inverse_ffts, fft_size, equalised) = self.cir.transforms_per_frame();
-        let fft_flops = 5.0 * fft_size as f64 * (fft_size as f64).log2();
+        let count = self.cir.transforms_per_frame();
+        let fft_flops =
+            |(transforms, size): (usize, usize)| transforms as f64 * 5.0 * size as f64 * (size as f64).log2();
         Arithmetic {
-            forward_ffts,
-            inverse_ffts,
-            fft_flops: fft_flops * (forward_ffts + inverse_ffts) as f64,
+            forward_ffts: count.forward.0,
+            inverse_ffts: count.inverse.0,
+            inverse_fft_size: count.inverse.1,
+            fft_flops: fft_flops(count.forward) + fft_flops(count.inverse),
             // A complex multiply (6) and an addition into the virtual element (2).
-            equalisation_flops: 8.0 * equalised as f64,
+            equalisation_flops: 8.0 * count.equalised as f64,
             beamforming_flops: self.beamformer.flops_per_frame(),
             magnitudes: self.cells(),
         }
@@ -239,10 +234,17 @@ mod tests {
 
     #[test]
     fn matches_direct_evaluation_of_eq3() {
+        for zero_padding in [1, 4] {
+            check_against_direct_eq3(zero_padding);
+        }
+    }
+
+    fn check_against_direct_eq3(zero_padding: u32) {
         let s = setup();
         let targets = [([0.8, 2.5, -0.4], 150.0), ([-1.2, 4.0, 0.9], 90.0)];
         let burst = synthesise(&s, &targets);
         let small = GridConfig {
+            range_zero_padding: zero_padding,
             range_min_m: 2.0,
             range_max_m: 4.5,
             azimuth_min_deg: -30.0,
@@ -257,7 +259,8 @@ mod tests {
         // Direct: per-pair CIR by its own FFTs, then the double sum of Eq. (3) per cell, in f64.
         let n = &s.numerology;
         let mut planner = FftPlanner::<f64>::new();
-        let (fft, ifft) = (planner.plan_fft_forward(n.fft_size), planner.plan_fft_inverse(n.fft_size));
+        let m = grid.ifft_size;
+        let (fft, ifft) = (planner.plan_fft_forward(n.fft_size), planner.plan_fft_inverse(m));
         let w = RangeWindow::Hann.coefficients(n.valid_subcarriers);
         let mut cirs = Vec::new();
         for sym in 0..n.symbols_per_frame {
@@ -269,12 +272,13 @@ mod tests {
                 })
                 .collect();
             fft.process(&mut y);
-            let mut h = vec![Complex64::new(0.0, 0.0); n.fft_size];
+            let mut h = vec![Complex64::new(0.0, 0.0); m];
             for (i, x) in s.waveform.symbol(sym).iter().enumerate() {
                 let x = Complex64::new(x.re as f64, x.im as f64);
-                h[n.fft_bin(i)] = y[n.fft_bin(i)] / x * w[i] as f64 / n.valid_subcarriers as f64;
+                let bin = n.subcarrier_offset(i).rem_euclid(m as i64) as usize;
+                h[bin] = y[n.fft_bin(i)] / x * w[i] as f64 / n.valid_subcarriers as f64;
             }
-            h[0] = (h[1] + h[n.fft_size - 1]) / 2.0;
+            h[0] = (h[1] + h[m - 1]) / 2.0;
             ifft.process(&mut h);
             cirs.push(h);
         }

@@ -48,10 +48,8 @@ fn hadamard_gains_the_derived_12_db_over_one_hot_at_the_same_element_power() {
     // The coded symbols carry the leakage of all 256 pairs: 25 dB less receive gain (+10 dBm full
     // scale) keeps them inside the converter, and a 16-bit ADC keeps one-hot's thermal noise
     // (then -83 dBFS) above the quantisation noise (-98 dBFS), as the derivation assumes.
-    // 60 dB isolation: at the default 40 dB the coded frames carry a floor proportional to the
-    // leakage power that one-hot does not (measured 81 dB below the leakage's peak cell, 10 dB
-    // above the decoded thermal noise, cutting the gain to 3.7 dB); 20 dB less leakage puts it
-    // 9 dB below the decoded thermal noise.
+    // 60 dB isolation: the leakage's phase-noise residue (see the next test) far below the
+    // decoded thermal noise, as the derivation assumes.
     let mut rf = RfParams { adc_full_scale_dbm: 10.0, leakage_isolation_db: 60.0, ..RfParams::default() };
     rf.impairments.adc_bits = 16;
     let one_hot = frames_of(FrameSchedule::OneHot, &rf, 8, "onehot");
@@ -96,4 +94,27 @@ fn hadamard_leakage_clips_the_default_adc_full_scale_where_one_hot_does_not() {
 fn the_schedule_key_accepts_hadamard() {
     let config = DaemonConfig::from_toml_str("[sensing]\nschedule = \"hadamard\"\n").unwrap();
     assert_eq!(config.sensing.schedule, FrameSchedule::Hadamard);
+}
+
+#[test]
+fn at_the_default_isolation_the_gain_holds_with_the_exact_sent_x() {
+    // 40 dB isolation: the coded symbols carry the leakage of all 256 pairs. Dividing by the
+    // X(k) the int16 burst really sends (dsp/tx.rs) keeps the DAC's rounding, 86 dB down, out of
+    // the decoded pairs (with the ideal symbols it capped the gain at 3.7 dB). What remains
+    // is the shared LO's phase noise on the 10-80 ps leakage paths, phi(t - tau) - phi(t).
+    let mut rf = RfParams { adc_full_scale_dbm: 10.0, ..RfParams::default() };
+    rf.impairments.adc_bits = 16;
+    let gain = |rf: &RfParams, tag: &str| {
+        let one_hot = frames_of(FrameSchedule::OneHot, rf, 8, &format!("{tag}-onehot"));
+        let hadamard = frames_of(FrameSchedule::Hadamard, rf, 8, &format!("{tag}-hadamard"));
+        peak_to_noise_db(&hadamard) - peak_to_noise_db(&one_hot)
+    };
+    let with_phase_noise = gain(&rf, "pn");
+    rf.impairments.phase_noise.enabled = false;
+    let without = gain(&rf, "nopn");
+    eprintln!("Hadamard gain at 40 dB isolation: {with_phase_noise:.2} dB with phase noise, {without:.2} dB without");
+    let Decoding::Coded { tx_codes, rx_codes } = FrameSchedule::Hadamard.decoding() else { unreachable!() };
+    let predicted = coded_snr_gain_db(&tx_codes, &rx_codes);
+    assert!((without - predicted).abs() <= 1.5, "without phase noise: {without:.2} dB, derived {predicted:.2} dB");
+    assert!(with_phase_noise >= predicted - 2.5, "with phase noise: {with_phase_noise:.2} dB");
 }

@@ -561,6 +561,7 @@ mod tests {
             elevation_min_deg: elevation.0,
             elevation_max_deg: elevation.1,
             elevation_step_deg: elevation.2,
+            range_zero_padding: 1,
         }
         .resolve(&OfdmNumerology::default())
         .unwrap()

@@ -27,6 +27,7 @@ use rascene_proto::{Complex32, Complex64};
 use rustfft::{Fft, FftPlanner};
 
 use super::beamformer::VirtualArray;
+use super::grid::Grid;
 use super::tx::SensingWaveform;
 use super::window::RangeWindow;
 
@@ -59,11 +60,21 @@ enum PairDecoding {
     },
 }
 
+/// [`CirExtractor::transforms_per_frame`]: (count, size) of the FFTs and IFFTs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TransformCount {
+    pub forward: (usize, usize),
+    pub inverse: (usize, usize),
+    pub equalised: usize,
+}
+
 pub struct CirExtractor {
     fft_size: usize,
     cyclic_prefix: usize,
     symbols: usize,
     valid_bins: Vec<usize>,
+    /// Where valid subcarrier i goes in the zero-padded IFFT input.
+    cir_bins: Vec<usize>,
     /// Per symbol and valid subcarrier: window(k) / (V X(k)), so that H = Y * equaliser.
     equaliser: Vec<Complex32>,
     decoding: PairDecoding,
@@ -84,13 +95,15 @@ impl CirExtractor {
         waveform: &SensingWaveform,
         window: RangeWindow,
         virtual_array: &VirtualArray,
-        range_bins: std::ops::Range<usize>,
+        grid: &Grid,
         calibration: Option<&CalibrationTable>,
     ) -> Self {
         let n = numerology.fft_size;
+        let m = grid.ifft_size;
         let valid = numerology.valid_subcarriers;
-        let (first_bin, n_range) = (range_bins.start, range_bins.len());
-        assert!(range_bins.end <= n, "range bins inside the FFT");
+        let (first_bin, n_range) = (grid.first_bin, grid.n_range);
+        assert!(first_bin + n_range <= m, "range bins inside the IFFT");
+        assert!(m.is_multiple_of(n), "the IFFT zero-pads the FFT");
         let correction = Correction::new(numerology, window, calibration);
         let mut equaliser = Vec::with_capacity(numerology.symbols_per_frame * valid);
         let one_pair_per_symbol = matches!(schedule.decoding(), Decoding::OnePairPerSymbol);
@@ -153,7 +166,7 @@ impl CirExtractor {
         };
         let mut planner = FftPlanner::<f32>::new();
         let fft = planner.plan_fft_forward(n);
-        let ifft = planner.plan_fft_inverse(n);
+        let ifft = planner.plan_fft_inverse(m);
         let scratch_len = fft.get_inplace_scratch_len().max(ifft.get_inplace_scratch_len());
         let mut decoding = decoding;
         if let (PairDecoding::WalshHadamard { pair_background, .. }, Some(background)) =
@@ -161,8 +174,8 @@ impl CirExtractor {
         {
             // Each pair's background CIR over the range bins, corrected as its decoded CIR is
             // before the gain (the gain multiplies the difference).
-            let bins = numerology.valid_bins();
-            let mut cir = vec![Complex32::new(0.0, 0.0); n];
+            let bins = cir_bins(numerology, m);
+            let mut cir = vec![Complex32::new(0.0, 0.0); m];
             let mut scratch = vec![Complex32::new(0.0, 0.0); scratch_len];
             for pair_b in background.chunks_exact(valid) {
                 cir.fill(Complex32::new(0.0, 0.0));
@@ -178,6 +191,7 @@ impl CirExtractor {
             cyclic_prefix: numerology.cyclic_prefix,
             symbols: numerology.symbols_per_frame,
             valid_bins: numerology.valid_bins(),
+            cir_bins: cir_bins(numerology, m),
             equaliser,
             decoding,
             n_virtual: virtual_array.len(),
@@ -186,18 +200,23 @@ impl CirExtractor {
             fft,
             ifft,
             spectrum: vec![Complex32::new(0.0, 0.0); n],
-            cir: vec![Complex32::new(0.0, 0.0); n],
+            cir: vec![Complex32::new(0.0, 0.0); m],
             scratch: vec![Complex32::new(0.0, 0.0); scratch_len],
         }
     }
 
-    /// Forward FFTs, inverse FFTs, their size, and equalised subcarriers per frame.
-    pub fn transforms_per_frame(&self) -> (usize, usize, usize, usize) {
+    /// Per frame: forward FFTs and their size, inverse FFTs and their size, and equalised
+    /// subcarriers.
+    pub fn transforms_per_frame(&self) -> TransformCount {
         let inverse = match &self.decoding {
             PairDecoding::OnePairPerSymbol { .. } => self.n_virtual,
             PairDecoding::WalshHadamard { .. } => self.symbols,
         };
-        (self.symbols, inverse, self.fft_size, self.symbols * self.valid_bins.len())
+        TransformCount {
+            forward: (self.symbols, self.fft_size),
+            inverse: (inverse, self.cir.len()),
+            equalised: self.symbols * self.valid_bins.len(),
+        }
     }
 
     /// Extracts every symbol's CIR from `rx` (the frame burst, int16 I/Q little-endian) and sums
@@ -228,8 +247,8 @@ impl CirExtractor {
                 }
                 PairDecoding::WalshHadamard { coded, .. } => {
                     self.cir.fill(Complex32::new(0.0, 0.0));
-                    for (&bin, e) in self.valid_bins.iter().zip(eq) {
-                        self.cir[bin] = self.spectrum[bin] * e;
+                    for ((&bin, &cir_bin), e) in self.valid_bins.iter().zip(&self.cir_bins).zip(eq) {
+                        self.cir[cir_bin] = self.spectrum[bin] * e;
                     }
                     fill_dc_and_transform(&mut self.cir, &*self.ifft, &mut self.scratch);
                     coded[s * self.n_range..(s + 1) * self.n_range]
@@ -241,7 +260,7 @@ impl CirExtractor {
             PairDecoding::OnePairPerSymbol { virtual_spectra, .. } => {
                 for (element, sum) in virtual_spectra.chunks_exact(valid).enumerate() {
                     self.cir.fill(Complex32::new(0.0, 0.0));
-                    for (&bin, h) in self.valid_bins.iter().zip(sum) {
+                    for (&bin, h) in self.cir_bins.iter().zip(sum) {
                         self.cir[bin] = *h;
                     }
                     fill_dc_and_transform(&mut self.cir, &*self.ifft, &mut self.scratch);
@@ -268,6 +287,14 @@ impl CirExtractor {
             }
         }
     }
+}
+
+/// The bins of the valid subcarriers in an IFFT of `ifft_size` (the FFT's, zero-padded: the
+/// negative frequencies move to its end).
+fn cir_bins(numerology: &OfdmNumerology, ifft_size: usize) -> Vec<usize> {
+    (0..numerology.valid_subcarriers)
+        .map(|i| numerology.subcarrier_offset(i).rem_euclid(ifft_size as i64) as usize)
+        .collect()
 }
 
 /// The calibration as the extractor applies it (see `rascene_proto::calibration`).

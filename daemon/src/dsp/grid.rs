@@ -18,6 +18,9 @@ pub struct GridConfig {
     pub elevation_min_deg: f64,
     pub elevation_max_deg: f64,
     pub elevation_step_deg: f64,
+    /// The IFFT is this many times the FFT: range cells this many times finer than c / (2 fs),
+    /// interpolated (the resolution stays c / (2 B)); 1, 2, 4 or 8.
+    pub range_zero_padding: u32,
 }
 
 impl Default for GridConfig {
@@ -31,6 +34,7 @@ impl Default for GridConfig {
             elevation_min_deg: -30.0,
             elevation_max_deg: 30.0,
             elevation_step_deg: 1.0,
+            range_zero_padding: 1,
         }
     }
 }
@@ -38,6 +42,8 @@ impl Default for GridConfig {
 /// The resolved grid: cell centres of every axis.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Grid {
+    /// Length of the zero-padded IFFT the CIR comes from.
+    pub ifft_size: usize,
     /// First CIR bin of the range axis.
     pub first_bin: usize,
     pub n_range: usize,
@@ -61,7 +67,10 @@ fn axis_len(key: &str, min: f64, max: f64, step: f64) -> Result<usize, ConfigErr
 
 impl GridConfig {
     pub fn resolve(&self, numerology: &OfdmNumerology) -> Result<Grid, ConfigError> {
-        let bin = numerology.range_bin_m();
+        if ![1, 2, 4, 8].contains(&self.range_zero_padding) {
+            return Err(ConfigError::out_of_range("grid.range_zero_padding", self.range_zero_padding, "1, 2, 4 or 8"));
+        }
+        let bin = numerology.range_bin_m() / self.range_zero_padding as f64;
         let max_range = numerology.max_unambiguous_range_m();
         check_range("grid.range_min_m", self.range_min_m, 0.0, max_range, "m")?;
         check_range("grid.range_max_m", self.range_max_m, self.range_min_m, max_range, "m (and >= grid.range_min_m)")?;
@@ -93,6 +102,7 @@ impl GridConfig {
         let n_elevation =
             axis_len("grid.elevation", self.elevation_min_deg, self.elevation_max_deg, self.elevation_step_deg)?;
         let grid = Grid {
+            ifft_size: numerology.fft_size * self.range_zero_padding as usize,
             first_bin,
             n_range: last_bin - first_bin + 1,
             range_step_m: bin,
@@ -147,6 +157,20 @@ mod tests {
         assert_eq!(g.azimuth_deg(120), 60.0);
         assert_eq!(g.elevation_deg(0), -30.0);
         assert_eq!(g.cells(), 82 * 121 * 61);
+        assert_eq!(g.ifft_size, 1024);
+    }
+
+    #[test]
+    fn zero_padding_refines_the_range_axis() {
+        let n = OfdmNumerology::default();
+        let g = GridConfig { range_zero_padding: 4, ..Default::default() }.resolve(&n).unwrap();
+        assert_eq!(g.ifft_size, 4096);
+        assert!((g.range_step_m - n.range_bin_m() / 4.0).abs() < 1e-15);
+        let expected_bins = (10.0 / g.range_step_m + 1e-9).floor() as usize + 1;
+        assert_eq!((g.first_bin, g.n_range), (0, expected_bins));
+        assert_eq!(expected_bins, 328);
+        let e = GridConfig { range_zero_padding: 3, ..Default::default() }.resolve(&n).unwrap_err();
+        assert!(e.to_string().contains("grid.range_zero_padding") && e.to_string().contains("1, 2, 4 or 8"), "{e}");
     }
 
     #[test]

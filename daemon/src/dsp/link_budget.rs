@@ -42,10 +42,11 @@
 //! default 40 dB isolation and 8 dBm per element the leakage is -32 dBm per pair, -8 dBm summed
 //! over 256 random-phase pairs, above the default -15 dBm full scale, so the coded schedule
 //! needs about 25 dB less receive gain (a higher `adc_full_scale_dbm`) and an ADC whose noise
-//! stays below the thermal noise then. Measured in hwsim (tests/tests/hadamard.rs): 11.9 dB at
-//! 60 dB isolation; at the default 40 dB the coded frames carry a floor proportional to the
-//! leakage power, 81 dB below the leakage's peak cell, that one-hot frames do not, and the gain
-//! is 3.7 dB, so the leakage does not yet decode entirely like a signal.
+//! stays below the thermal noise then. Measured in hwsim (tests/tests/hadamard.rs): 12.2 dB at
+//! 60 dB isolation; 10.7 dB at the default 40 dB (11.2 dB without phase noise: the shared LO's
+//! residue on the 10-80 ps leakage paths). The receiver must divide by the X(k) the int16
+//! burst really sends: the DAC rounding, 86 dB down, is one copy of every pair's channel that
+//! decoding does not average (with the ideal QPSK symbols the gain was 3.7 dB at 40 dB).
 
 use rascene_hwsim::RfParams;
 use rascene_proto::geometry::direction;
