@@ -139,7 +139,8 @@ impl Daemon {
         waveform.write_burst(&numerology, board.tx_samples_mut());
         let grid = config.grid.resolve(&numerology)?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
-        let output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns);
+        let mut output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns);
+        output_tables.describe_cirs(config.sensing.schedule, numerology.valid_subcarriers);
         let calibration = match &config.sensing.calibration_file {
             Some(path) => {
                 let table = crate::calibration::load(path, &numerology).map_err(DaemonError::Calibration)?;
@@ -154,7 +155,7 @@ impl Daemon {
             }
             None => None,
         };
-        let pipeline = Pipeline::new(
+        let mut pipeline = Pipeline::new(
             &numerology,
             config.sensing.schedule,
             &config.geometry(),
@@ -163,6 +164,9 @@ impl Daemon {
             grid,
             calibration.as_ref(),
         );
+        if config.outputs.cir.enabled {
+            pipeline.keep_pair_cirs();
+        }
 
         if let Some(warning) = config.realtime.lock_memory_if_configured() {
             warn!("{warning}");
@@ -446,7 +450,7 @@ fn processing_loop(
             // tests), and `MaybeUninit<f32>` has the layout of `f32`.
             let cells = unsafe { std::slice::from_raw_parts(cells.as_ptr().cast::<f32>(), cells.len()) };
             // The outputs read the radio frame where it lies, in the loaned sample, before it is sent.
-            outputs.publish(cells, h)
+            outputs.publish(cells, h, pipeline.pair_cirs())
         });
         // The buffer goes back before anything else can fail.
         if free.send(job.buffer).is_err() {

@@ -76,6 +76,16 @@ impl Pipeline {
         }
     }
 
+    /// Keeps every pair's CIR of each frame ([`Self::pair_cirs`], for `<prefix>/cir`).
+    pub fn keep_pair_cirs(&mut self) {
+        self.cir.keep_pair_cirs();
+    }
+
+    /// The last frame's per-pair CIRs (`[pair * n_range + bin]`, pair = tx * 16 + rx), when kept.
+    pub fn pair_cirs(&self) -> Option<&[rascene_proto::Complex32]> {
+        self.cir.pair_cirs()
+    }
+
     /// Processes one frame burst into `out` (every cell written).
     pub fn process(&mut self, rx: &[u8], out: &mut [MaybeUninit<f32>]) -> FrameStatistics {
         self.cir.process(rx, &mut self.virtual_cir);
@@ -375,6 +385,55 @@ mod tests {
                 // int16 rounding of a burst dominated by the leakage (30 dB above the echoes).
                 assert!(relative(&got) <= 1e-3, "{schedule:?}, {delay_s} s: {:e} of the peak", relative(&got));
             }
+        }
+    }
+
+    #[test]
+    fn kept_pair_cirs_beamform_to_the_radio_frame_for_both_schedules() {
+        let s = setup();
+        let n = &s.numerology;
+        let spectra = pair_spectra(&s, &[([0.8, 2.5, -0.4], 1.0), ([-1.2, 4.0, 0.9], 0.6)]);
+        let grid = GridConfig {
+            range_min_m: 2.0,
+            range_max_m: 4.5,
+            azimuth_step_deg: 10.0,
+            elevation_step_deg: 10.0,
+            ..GridConfig::default()
+        }
+        .resolve(n)
+        .unwrap();
+        let k = 2.0 * std::f64::consts::PI / n.wavelength_m();
+        for schedule in [FrameSchedule::OneHot, FrameSchedule::Hadamard] {
+            let samples = burst_samples(&s, schedule, &spectra);
+            let scale = 20000.0 / samples.iter().map(|v| v.re.abs().max(v.im.abs())).fold(0.0, f64::max);
+            let burst = quantise(&samples, scale);
+            let mut p = Pipeline::new(n, schedule, &s.geometry, &s.waveform, RangeWindow::Hann, grid.clone(), None);
+            p.keep_pair_cirs();
+            let mut out = vec![std::mem::MaybeUninit::new(f32::NAN); p.cells()];
+            p.process(&burst, &mut out);
+            // SAFETY: every cell is initialised above and written by `process`.
+            let out: Vec<f32> = out.into_iter().map(|c| unsafe { c.assume_init() }).collect();
+            let cirs = p.pair_cirs().expect("kept");
+            assert_eq!(cirs.len(), 256 * grid.n_range);
+            let peak = out.iter().cloned().fold(0.0f32, f32::max) as f64;
+            let mut worst = 0.0f64;
+            for r in 0..grid.n_range {
+                for e in 0..grid.n_elevation {
+                    for a in 0..grid.n_azimuth {
+                        let u = direction(grid.azimuth_deg(a).to_radians(), grid.elevation_deg(e).to_radians());
+                        let mut sum = Complex64::new(0.0, 0.0);
+                        for pair in 0..256 {
+                            let (pt, pr) = (s.geometry.tx_elements_m[pair / 16], s.geometry.rx_elements_m[pair % 16]);
+                            let phase = -k * (0..3).map(|c| u[c] * (pt[c] + pr[c])).sum::<f64>();
+                            let h = cirs[pair * grid.n_range + r];
+                            sum += Complex64::from_polar(1.0, phase) * Complex64::new(h.re as f64, h.im as f64);
+                        }
+                        let got = out[(r * grid.n_elevation + e) * grid.n_azimuth + a] as f64;
+                        worst = worst.max((got - sum.norm()).abs() / peak);
+                    }
+                }
+            }
+            assert!(worst <= 1e-4, "{schedule:?}: {worst:e} of the peak");
         }
     }
 }

@@ -10,13 +10,14 @@
 //! - [`regmap`]: the FPGA register map (the contract with the bitstream, see `REGISTER_MAP.md`)
 //!   and the Sivers transceiver's SPI framing;
 //! - [`calibration`]: the calibration file `rascened calibrate` writes (see `CALIBRATION.md`);
-//! - [`radio_frame`], [`voxel_grid`], [`points`], [`window`]: the shared-memory messages the daemon
+//! - [`radio_frame`], [`voxel_grid`], [`points`], [`window`], [`cir`]: the shared-memory messages the daemon
 //!   publishes, and [`pose`]: the stamped sensor pose it reads (see `MESSAGES.md`).
 //!
 //! The simulator (`rascene-hwsim`) implements these contracts; the driver and daemon use them.
 //! Neither sees the other's code.
 
 pub mod calibration;
+pub mod cir;
 pub mod error;
 pub mod geometry;
 pub mod modulation;

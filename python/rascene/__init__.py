@@ -1,6 +1,6 @@
 """Python access to the radio frames of the Rascene sensing daemon `rascened`."""
 
-from . import pose, window
+from . import cir, pose, window
 
 from .radio_frame import (
     ADC_CLIPPED,
@@ -31,6 +31,7 @@ from .subscriber import (
 )
 
 __all__ = [
+    "cir",
     "pose",
     "window",
     "ADC_CLIPPED",

@@ -127,3 +127,46 @@ def test_a_published_pose_arrives_with_the_daemons_qos(prefix: str) -> None:
     assert (received.magic, received.version, received.timestamp_ns) == (pose.MAGIC, 1, 1_250_000_000)
     assert list(received.position_m) == [1.0, -2.0, 0.5]
     assert list(received.orientation_xyzw) == [0.0, 0.0, math.sin(half), math.cos(half)]
+
+
+CIR_OFFSETS = {
+    "magic": 0,
+    "version": 4,
+    "sequence": 8,
+    "hw_timestamp_ns": 16,
+    "sys_timestamp_ns": 24,
+    "flags": 32,
+    "position_m": 40,
+    "orientation_xyzw": 64,
+    "dims": 96,
+    "number_of_elements": 104,
+    "range_start_m": 108,
+    "range_step_m": 112,
+    "schedule": 116,
+    "valid_subcarriers": 120,
+    "reserved": 124,
+}
+
+
+def test_cir_header_layout_matches_rust():
+    from rascene.cir import CirHeader
+
+    assert ctypes.sizeof(CirHeader) == 128
+    assert ctypes.alignment(CirHeader) == 8
+    for name, offset in CIR_OFFSETS.items():
+        assert getattr(CirHeader, name).offset == offset, name
+    assert CirHeader.type_name() == "rascene::CirHeader"
+
+
+def test_cir_payload_views_as_pairs_by_range_bins():
+    from rascene.cir import MAGIC, VERSION, CirHeader, pair_cirs
+
+    header = CirHeader(magic=MAGIC, version=VERSION)
+    header.dims[0], header.dims[1] = 256, 3
+    payload = np.arange(2 * 256 * 3, dtype=np.float32)
+    cirs = pair_cirs(header, payload)
+    assert cirs.shape == (256, 3)
+    # Pair 5, range bin 2: real part at 2 * (5 * 3 + 2).
+    assert cirs[5, 2] == complex(34.0, 35.0)
+    with pytest.raises(ValueError):
+        pair_cirs(header, payload[:-2])

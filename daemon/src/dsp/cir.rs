@@ -53,10 +53,6 @@ enum PairDecoding {
         grid: Vec<Complex32>,
         /// Virtual element of pair i * 16 + j.
         pair_virtual: Vec<usize>,
-        /// Calibration per pair: the gain correction, and the background CIR over the range
-        /// bins (`[pair * n_range + bin]`, empty without a background).
-        pair_gain: Vec<Complex32>,
-        pair_background: Vec<Complex32>,
     },
 }
 
@@ -78,6 +74,14 @@ pub struct CirExtractor {
     /// Per symbol and valid subcarrier: window(k) / (V X(k)), so that H = Y * equaliser.
     equaliser: Vec<Complex32>,
     decoding: PairDecoding,
+    /// Pair of each one-hot symbol (`usize::MAX` for coded symbols).
+    symbol_pair: Vec<usize>,
+    /// Calibration per pair: the gain correction, and the background CIR over the range bins
+    /// (`[pair * n_range + bin]`, empty without a background).
+    pair_gain: Vec<Complex32>,
+    pair_background: Vec<Complex32>,
+    /// Every pair's CIR of the last frame, `[pair * n_range + bin]`; empty unless kept.
+    pair_cirs: Vec<Complex32>,
     n_virtual: usize,
     first_bin: usize,
     n_range: usize,
@@ -159,8 +163,6 @@ impl CirExtractor {
                     pair_virtual: (0..PAIRS)
                         .map(|pair| virtual_array.element_of_pair(pair / ELEMENTS_PER_ARRAY, pair % ELEMENTS_PER_ARRAY))
                         .collect(),
-                    pair_gain: correction.pair_gain.clone(),
-                    pair_background: Vec::new(),
                 }
             }
         };
@@ -168,12 +170,11 @@ impl CirExtractor {
         let fft = planner.plan_fft_forward(n);
         let ifft = planner.plan_fft_inverse(m);
         let scratch_len = fft.get_inplace_scratch_len().max(ifft.get_inplace_scratch_len());
-        let mut decoding = decoding;
-        if let (PairDecoding::WalshHadamard { pair_background, .. }, Some(background)) =
-            (&mut decoding, correction.background)
-        {
-            // Each pair's background CIR over the range bins, corrected as its decoded CIR is
-            // before the gain (the gain multiplies the difference).
+        let mut pair_background = Vec::new();
+        if let Some(background) = correction.background {
+            // Each pair's background CIR over the range bins, corrected as its CIR is before the
+            // gain (the gain multiplies the difference): what the per-pair CIRs (coded ones, and
+            // one-hot ones when kept) subtract.
             let bins = cir_bins(numerology, m);
             let mut cir = vec![Complex32::new(0.0, 0.0); m];
             let mut scratch = vec![Complex32::new(0.0, 0.0); scratch_len];
@@ -194,6 +195,12 @@ impl CirExtractor {
             cir_bins: cir_bins(numerology, m),
             equaliser,
             decoding,
+            symbol_pair: (0..numerology.symbols_per_frame)
+                .map(|s| schedule.pair_of_symbol(s).map_or(usize::MAX, |(tx, rx)| tx * ELEMENTS_PER_ARRAY + rx))
+                .collect(),
+            pair_gain: correction.pair_gain.clone(),
+            pair_background,
+            pair_cirs: Vec::new(),
             n_virtual: virtual_array.len(),
             first_bin,
             n_range,
@@ -205,11 +212,24 @@ impl CirExtractor {
         }
     }
 
+    /// Keeps every pair's CIR of each frame ([`Self::pair_cirs`]): for one-hot frames 256 more
+    /// IFFTs per frame (the virtual-element sums need only one per element).
+    pub fn keep_pair_cirs(&mut self) {
+        self.pair_cirs = vec![Complex32::new(0.0, 0.0); PAIRS * self.n_range];
+    }
+
+    /// The last frame's per-pair CIRs, `[pair * n_range + bin]`, pair = tx * 16 + rx, when kept.
+    pub fn pair_cirs(&self) -> Option<&[Complex32]> {
+        (!self.pair_cirs.is_empty()).then_some(self.pair_cirs.as_slice())
+    }
+
     /// Per frame: forward FFTs and their size, inverse FFTs and their size, and equalised
     /// subcarriers.
     pub fn transforms_per_frame(&self) -> TransformCount {
         let inverse = match &self.decoding {
-            PairDecoding::OnePairPerSymbol { .. } => self.n_virtual,
+            PairDecoding::OnePairPerSymbol { .. } => {
+                self.n_virtual + if self.pair_cirs.is_empty() { 0 } else { self.symbols }
+            }
             PairDecoding::WalshHadamard { .. } => self.symbols,
         };
         TransformCount {
@@ -244,6 +264,26 @@ impl CirExtractor {
                     for ((h, &bin), e) in sum.iter_mut().zip(&self.valid_bins).zip(eq) {
                         *h += self.spectrum[bin] * e;
                     }
+                    if !self.pair_cirs.is_empty() {
+                        let pair = self.symbol_pair[s];
+                        self.cir.fill(Complex32::new(0.0, 0.0));
+                        for ((&bin, &cir_bin), e) in self.valid_bins.iter().zip(&self.cir_bins).zip(eq) {
+                            self.cir[cir_bin] = self.spectrum[bin] * e;
+                        }
+                        fill_dc_and_transform(&mut self.cir, &*self.ifft, &mut self.scratch);
+                        let out = &mut self.pair_cirs[pair * self.n_range..(pair + 1) * self.n_range];
+                        let h = &self.cir[self.first_bin..self.first_bin + self.n_range];
+                        let w = self.pair_gain[pair];
+                        match self.pair_background.get(pair * self.n_range..(pair + 1) * self.n_range) {
+                            // The equaliser holds the gain already; the background gets it here.
+                            Some(b) => {
+                                for ((o, h), b) in out.iter_mut().zip(h).zip(b) {
+                                    *o = h - b * w;
+                                }
+                            }
+                            None => out.copy_from_slice(h),
+                        }
+                    }
                 }
                 PairDecoding::WalshHadamard { coded, .. } => {
                     self.cir.fill(Complex32::new(0.0, 0.0));
@@ -270,18 +310,24 @@ impl CirExtractor {
                     }
                 }
             }
-            PairDecoding::WalshHadamard { coded, grid, pair_virtual, pair_gain, pair_background } => {
+            PairDecoding::WalshHadamard { coded, grid, pair_virtual } => {
                 for bin in 0..self.n_range {
                     for (y, symbol) in grid.iter_mut().zip(coded.chunks_exact(self.n_range)) {
                         *y = symbol[bin];
                     }
                     decode_hadamard_grid(grid);
                     for (pair, (h, &element)) in grid.iter().zip(pair_virtual.iter()).enumerate() {
-                        let background =
-                            pair_background.get(pair * self.n_range + bin).copied().unwrap_or(Complex32::new(0.0, 0.0));
-                        let h = (h - background) * pair_gain[pair];
+                        let background = self
+                            .pair_background
+                            .get(pair * self.n_range + bin)
+                            .copied()
+                            .unwrap_or(Complex32::new(0.0, 0.0));
+                        let h = (h - background) * self.pair_gain[pair];
                         g[(element, bin)] += h.re;
                         g[(v + element, bin)] += h.im;
+                        if let Some(out) = self.pair_cirs.get_mut(pair * self.n_range + bin) {
+                            *out = h;
+                        }
                     }
                 }
             }

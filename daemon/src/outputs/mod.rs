@@ -3,7 +3,8 @@
 //! - [`voxel_grid`]: `<prefix>/voxel_grid`, the frame resampled onto a Cartesian grid;
 //! - [`points`]: `<prefix>/points`, the frame's CFAR detections as a point cloud;
 //! - [`window`]: `<prefix>/window`, at every keyframe the last keyframes' voxel grids (or radio
-//!   frames) with their poses and relative transforms.
+//!   frames) with their poses and relative transforms;
+//! - `<prefix>/cir` (off by default, `[outputs.cir]`): every pair's CIR.
 //!
 //! Tables and the window's ring are built once at start; per frame nothing allocates.
 
@@ -11,11 +12,13 @@ pub mod points;
 pub mod voxel_grid;
 pub mod window;
 
+use rascene_proto::cir::{CirHeader, CIR_SERVICE};
 use rascene_proto::points::{Point, PointsHeader, POINTS_SERVICE};
 use rascene_proto::radio_frame::RadioFrameHeader;
+use rascene_proto::schedule::FrameSchedule;
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
 use rascene_proto::window::{WindowHeader, CONTENT_VOXEL_GRID, WINDOW_SERVICE};
-use rascene_proto::ConfigError;
+use rascene_proto::{Complex32, ConfigError};
 use serde::{Deserialize, Serialize};
 
 use crate::dsp::grid::Grid;
@@ -31,6 +34,19 @@ pub struct OutputsConfig {
     pub voxel_grid: VoxelGridConfig,
     pub points: PointsConfig,
     pub window: WindowConfig,
+    pub cir: CirConfig,
+}
+
+/// Tx/Rx pairs of the array.
+const PAIRS: usize = rascene_proto::geometry::ELEMENTS_PER_ARRAY * rascene_proto::geometry::ELEMENTS_PER_ARRAY;
+
+/// `[outputs.cir]`: `<prefix>/cir`, every pair's CIR per frame (for research consumers).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CirConfig {
+    /// Publish `<prefix>/cir` (off by default: 256 more IFFTs per one-hot frame and one copy of
+    /// 2 x 256 x n_range floats, 168 KiB for the default grid, into the sample).
+    pub enabled: bool,
 }
 
 impl OutputsConfig {
@@ -43,6 +59,7 @@ impl OutputsConfig {
 
 /// The enabled outputs' tables, built at start (on any thread).
 pub struct OutputTables {
+    cir: Option<CirHeader>,
     voxel_grid: Option<(VoxelResampler, VoxelGridHeader)>,
     points: Option<(PointDetector, PointsHeader)>,
     window: Option<KeyframeWindow>,
@@ -71,7 +88,25 @@ impl OutputTables {
             };
             KeyframeWindow::new(&config.window, layout, frame_period_ns)
         });
-        OutputTables { voxel_grid, points, window }
+        let cir = config.cir.enabled.then(|| CirHeader {
+            dims: [PAIRS as u32, grid.n_range as u32],
+            number_of_elements: (PAIRS * grid.n_range) as u32,
+            range_start_m: grid.range_start_m() as f32,
+            range_step_m: grid.range_step_m as f32,
+            ..CirHeader::default()
+        });
+        OutputTables { cir, voxel_grid, points, window }
+    }
+
+    /// Tells the CIR header how the CIRs were measured.
+    pub fn describe_cirs(&mut self, schedule: FrameSchedule, valid_subcarriers: usize) {
+        if let Some(header) = &mut self.cir {
+            header.schedule = match schedule {
+                FrameSchedule::OneHot => 0,
+                FrameSchedule::Hadamard => 1,
+            };
+            header.valid_subcarriers = valid_subcarriers as u32;
+        }
     }
 
     /// Creates the publishers (on the thread that will publish).
@@ -97,7 +132,14 @@ impl OutputTables {
             }
             None => None,
         };
-        Ok(Outputs { voxel_grid, points, window })
+        let cir = match self.cir {
+            Some(template) => {
+                let publisher = SamplePublisher::create(prefix, CIR_SERVICE, 2 * template.number_of_elements as usize)?;
+                Some(CirOutput { template, publisher })
+            }
+            None => None,
+        };
+        Ok(Outputs { voxel_grid, points, window, cir })
     }
 }
 
@@ -118,11 +160,17 @@ struct WindowOutput {
     publisher: SamplePublisher<f32, WindowHeader>,
 }
 
+struct CirOutput {
+    template: CirHeader,
+    publisher: SamplePublisher<f32, CirHeader>,
+}
+
 /// The enabled outputs with their publishers.
 pub struct Outputs {
     voxel_grid: Option<VoxelGridOutput>,
     points: Option<PointsOutput>,
     window: Option<WindowOutput>,
+    cir: Option<CirOutput>,
 }
 
 impl Outputs {
@@ -131,13 +179,31 @@ impl Outputs {
         let voxel_grid = self.voxel_grid.iter().map(|v| v.publisher.service());
         let points = self.points.iter().map(|p| p.publisher.service());
         let window = self.window.iter().map(|w| w.publisher.service());
-        voxel_grid.chain(points).chain(window).map(str::to_string).collect()
+        let cir = self.cir.iter().map(|c| c.publisher.service());
+        voxel_grid.chain(points).chain(window).chain(cir).map(str::to_string).collect()
     }
 
     /// Derives and publishes every enabled output of one radio frame (`cells`, its header
-    /// `frame`). Every output is attempted; the first error is returned.
-    pub fn publish(&mut self, cells: &[f32], frame: &RadioFrameHeader) -> Result<(), PublishError> {
+    /// `frame`, and the pipeline's per-pair CIRs when kept). Every output is attempted; the
+    /// first error is returned.
+    pub fn publish(
+        &mut self,
+        cells: &[f32],
+        frame: &RadioFrameHeader,
+        pair_cirs: Option<&[Complex32]>,
+    ) -> Result<(), PublishError> {
         let mut result = Ok(());
+        if let (Some(c), Some(cirs)) = (&self.cir, pair_cirs) {
+            let mut header = c.template;
+            header.stamp_from(frame);
+            let sent = c.publisher.publish(header, |out, _| {
+                for (pair, value) in out.chunks_exact_mut(2).zip(cirs) {
+                    pair[0].write(value.re);
+                    pair[1].write(value.im);
+                }
+            });
+            result = result.and(sent);
+        }
         if let Some(v) = &self.voxel_grid {
             let mut header = v.template;
             header.stamp_from(frame);
