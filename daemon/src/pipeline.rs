@@ -436,4 +436,23 @@ mod tests {
             assert!(worst <= 1e-4, "{schedule:?}: {worst:e} of the peak");
         }
     }
+
+    #[test]
+    fn results_are_bit_identical_on_any_thread() {
+        // The frame path has no parallel reduction (faer runs sequentially): a pipeline per thread
+        // gives every thread the single-thread result bit for bit.
+        let s = std::sync::Arc::new(setup());
+        let burst = std::sync::Arc::new(synthesise(&s, &[([0.8, 2.5, -0.4], 150.0)]));
+        let (_, reference) = run(&s, GridConfig::default(), &burst);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+        let handles: Vec<_> = (0..3)
+            .map(|_| {
+                let (s, burst) = (s.clone(), burst.clone());
+                std::thread::spawn(move || run(&s, GridConfig::default(), &burst).1)
+            })
+            .collect();
+        for h in handles {
+            assert_eq!(bits(&h.join().unwrap()), bits(&reference));
+        }
+    }
 }
