@@ -32,6 +32,8 @@ pub struct DaemonConfig {
     /// Where the board's Linux interfaces are (UIO, u-dma-buf, spidev); used without `--sim`.
     pub linux: rascene_driver::linux::LinuxBackendConfig,
     pub realtime: crate::realtime::RealtimeConfig,
+    /// The communication payload ingest sockets and queue (`[payload]`).
+    pub payload: crate::payload::PayloadConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -197,6 +199,7 @@ impl DaemonConfig {
         }
         self.linux.validate().map_err(|e| e.within("linux"))?;
         self.realtime.validate()?;
+        self.payload.validate()?;
         if self.linux.rx_buffers.len() < 2 {
             return Err(ConfigError::out_of_range(
                 "linux.rx_buffers",

@@ -7,6 +7,7 @@ pub mod daemon;
 pub mod dsp;
 pub mod hardware;
 pub mod outputs;
+pub mod payload;
 pub mod pipeline;
 pub mod pose;
 pub mod publisher;

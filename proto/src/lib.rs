@@ -5,6 +5,9 @@
 //!   quantities (subcarrier spacing, range bin, valid subcarrier map);
 //! - [`modulation`]: how payload bytes become the QPSK symbols X(k) on the valid subcarriers,
 //!   and the fill pattern sent when no payload is waiting;
+//! - [`payload`]: the communication payload's PHY (packets, scrambler, pilots, QPSK/16-QAM
+//!   mapping) and its reference receiver, shared by the daemon and hwsim's peer (see
+//!   `PAYLOAD.md`);
 //! - [`schedule`]: which Tx/Rx beam each OFDM symbol of a sensing frame uses;
 //! - [`geometry`]: the antenna element positions, as data;
 //! - [`regmap`]: the FPGA register map (the contract with the bitstream, see `REGISTER_MAP.md`)
@@ -22,6 +25,7 @@ pub mod error;
 pub mod geometry;
 pub mod modulation;
 pub mod numerology;
+pub mod payload;
 pub mod points;
 pub mod pose;
 pub mod radio_frame;
