@@ -10,7 +10,7 @@ use std::mem::MaybeUninit;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
-use rascene_proto::radio_frame::{qos, service_name, RadioFrameHeader, RADIO_FRAME_SERVICE};
+use rascene_proto::radio_frame::{service_name, OutputQos, RadioFrameHeader, RADIO_FRAME_SERVICE};
 use std::fmt::Debug;
 use thiserror::Error;
 
@@ -64,6 +64,11 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + Default + ZeroCopySend + 'sta
     /// Creates (or, after a crashed predecessor, takes over) `<prefix>/<suffix>` for samples of
     /// at most `max_len` values.
     pub fn create(prefix: &str, suffix: &str, max_len: usize) -> Result<Self, PublishError> {
+        Self::create_with_qos(prefix, suffix, max_len, &OutputQos::RADIO_FRAME)
+    }
+
+    /// [`Self::create`] with the QoS `qos` instead of the radio frame's.
+    pub fn create_with_qos(prefix: &str, suffix: &str, max_len: usize, qos: &OutputQos) -> Result<Self, PublishError> {
         let service = service_name(prefix, suffix);
         let (node, name) = node_and_name(&service)?;
         let service_name = service.as_str();
@@ -75,10 +80,10 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + Default + ZeroCopySend + 'sta
             .publish_subscribe::<[T]>()
             .user_header::<H>()
             .enable_safe_overflow(true)
-            .history_size(qos::HISTORY_SIZE)
-            .subscriber_max_buffer_size(qos::SUBSCRIBER_MAX_BUFFER_SIZE)
-            .max_subscribers(qos::MAX_SUBSCRIBERS)
-            .max_publishers(qos::MAX_PUBLISHERS)
+            .history_size(qos.history_size)
+            .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
+            .max_subscribers(qos.max_subscribers)
+            .max_publishers(qos.max_publishers)
             .open_or_create()
             .map_err(|e| setup("cannot create the publish-subscribe service")(&e))?;
         let publisher = frames
@@ -90,7 +95,7 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + Default + ZeroCopySend + 'sta
         let events = node
             .service_builder(&name)
             .event()
-            .max_listeners(qos::MAX_LISTENERS)
+            .max_listeners(qos.max_listeners)
             .open_or_create()
             .map_err(|e| setup("cannot create the event service")(&e))?;
         let notifier = events.notifier_builder().create().map_err(|e| setup("cannot create the notifier")(&e))?;

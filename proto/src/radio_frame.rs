@@ -33,6 +33,28 @@ pub mod qos {
     pub const MAX_LISTENERS: usize = 16;
 }
 
+/// The quality of service an output service is created with; subscribers `open()` it and must
+/// not ask for more. Safe overflow always: a slow subscriber loses its oldest samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OutputQos {
+    pub history_size: usize,
+    pub subscriber_max_buffer_size: usize,
+    pub max_subscribers: usize,
+    pub max_publishers: usize,
+    pub max_listeners: usize,
+}
+
+impl OutputQos {
+    /// The radio frame's ([`qos`]), which every per-frame output shares.
+    pub const RADIO_FRAME: OutputQos = OutputQos {
+        history_size: qos::HISTORY_SIZE,
+        subscriber_max_buffer_size: qos::SUBSCRIBER_MAX_BUFFER_SIZE,
+        max_subscribers: qos::MAX_SUBSCRIBERS,
+        max_publishers: qos::MAX_PUBLISHERS,
+        max_listeners: qos::MAX_LISTENERS,
+    };
+}
+
 /// `<prefix>/<suffix>`.
 pub fn service_name(prefix: &str, suffix: &str) -> String {
     format!("{prefix}/{suffix}")

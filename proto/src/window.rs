@@ -3,11 +3,23 @@
 //! iceoryx2 publish-subscribe service `<prefix>/window`: payload `[f32]` (the last `frames`
 //! keyframes' voxel grids, or radio frames, oldest first), user header [`WindowHeader`] (the
 //! keyframes' timestamps, poses and relative transforms to the newest); an event service of
-//! the same name is notified once per window. Same QoS as the radio frame
-//! ([`crate::radio_frame::qos`]). One window holds the whole input of the seed paper's
-//! multi-frame network.
+//! the same name is notified once per window, with its own, smaller QoS ([`QOS`]). One window
+//! holds the whole input of the seed paper's multi-frame network.
 
 use iceoryx2::prelude::ZeroCopySend;
+
+use crate::radio_frame::OutputQos;
+
+/// The window's QoS. A window is several MiB (5 voxel grids: 2.5 MiB) and comes once per
+/// keyframe (2 s): a few consumers (the network, a recorder) with two buffered windows each,
+/// not the radio frame's 16 x 4, keep its shared memory small (measured in MESSAGES.md).
+pub const QOS: OutputQos = OutputQos {
+    history_size: 1,
+    subscriber_max_buffer_size: 2,
+    max_subscribers: 4,
+    max_publishers: 1,
+    max_listeners: 4,
+};
 
 /// "RASW".
 pub const MAGIC: u32 = 0x5241_5357;

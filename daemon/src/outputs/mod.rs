@@ -127,7 +127,12 @@ impl OutputTables {
         };
         let window = match self.window {
             Some(window) => {
-                let publisher = SamplePublisher::create(prefix, WINDOW_SERVICE, window.max_len())?;
+                let publisher = SamplePublisher::create_with_qos(
+                    prefix,
+                    WINDOW_SERVICE,
+                    window.max_len(),
+                    &rascene_proto::window::QOS,
+                )?;
                 Some(WindowOutput { window, publisher })
             }
             None => None,
