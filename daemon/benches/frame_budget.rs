@@ -109,6 +109,7 @@ fn default_room_burst(numerology: &OfdmNumerology) -> Vec<u8> {
             numerology: numerology.clone(),
             schedule: FrameSchedule::OneHot,
             watchdog_timeout: Duration::from_millis(500),
+            comm_beam: None,
         })
         .expect("board configures");
     SensingWaveform::fill_pattern(numerology).write_burst(numerology, board.tx_samples_mut());

@@ -284,6 +284,7 @@ pub fn capture(config: &DaemonConfig, setup: BoardSetup, frames: u32) -> Result<
         numerology: numerology.clone(),
         schedule: FrameSchedule::OneHot,
         watchdog_timeout: config.watchdog_timeout(),
+        comm_beam: None,
     })?;
     let waveform = SensingWaveform::fill_pattern(&numerology);
     waveform.write_burst(&numerology, board.tx_samples_mut());

@@ -107,6 +107,9 @@ pub struct SimSection {
     /// "realistic", "uncalibrated"); absent: the table as written.
     pub impairments_preset: Option<rascene_hwsim::ImpairmentPreset>,
     pub rf: rascene_hwsim::rf::RfParams,
+    /// A remote peer receiving the payload stream (`[sim.peer]`); its modulation follows
+    /// `[payload] modulation`. Absent: the payload is aired to nobody.
+    pub peer: Option<rascene_hwsim::peer::PeerConfig>,
 }
 
 impl SimSection {
@@ -199,6 +202,9 @@ impl DaemonConfig {
         }
         self.linux.validate().map_err(|e| e.within("linux"))?;
         self.realtime.validate()?;
+        if let Some(peer) = &self.sim.peer {
+            peer.validate().map_err(|e| e.within("sim"))?;
+        }
         self.payload.validate()?;
         if self.linux.rx_buffers.len() < 2 {
             return Err(ConfigError::out_of_range(

@@ -18,9 +18,9 @@ use std::thread;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use crossbeam_channel::{bounded, Receiver, Sender, TryRecvError};
-use rascene_driver::{Board, BoardConfig, DmaBuffer, DriverError, FrameInfo};
+use rascene_driver::{Board, BoardConfig, CommParts, CommTx, DmaBuffer, DriverError, FrameInfo};
 use rascene_proto::radio_frame::{
-    RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_POSE_VALID, FLAG_SIMULATED,
+    RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_PAYLOAD, FLAG_POSE_VALID, FLAG_SIMULATED,
 };
 use thiserror::Error;
 use tracing::{error, info, warn};
@@ -28,6 +28,8 @@ use tracing::{error, info, warn};
 use crate::config::DaemonConfig;
 use crate::dsp::tx::SensingWaveform;
 use crate::outputs::{OutputTables, Outputs};
+use crate::payload::tx::{SensingBurst, SensingLane};
+use crate::payload::{Ingest, IngestError, IngestSnapshot, TxCounters, TxScheduler, TxSnapshot};
 use crate::pipeline::Pipeline;
 use crate::pose::{PoseConfig, PoseSource, PoseSourceKind, ServicePoseSource};
 use crate::publisher::{PublishError, RadioFramePublisher};
@@ -51,6 +53,10 @@ pub enum DaemonError {
     Calibration(String),
     #[error("the {0} thread ended unexpectedly")]
     ThreadDied(&'static str),
+    #[error("payload ingest: {0}")]
+    Ingest(#[from] IngestError),
+    #[error("payload stream: {0}")]
+    Payload(String),
 }
 
 /// Where frames come from, and what the header says about them.
@@ -61,6 +67,12 @@ pub struct BoardSetup {
     /// Each frame's sensor pose, when the board knows it (the simulator's ground truth);
     /// `[pose] source` decides whether it is used.
     pub pose_source: Option<Box<dyn PoseSource + Send>>,
+    /// The communication stream's DMA and buffers (register map 1.1), when the platform has
+    /// them; the payload stream needs them.
+    pub comm: Option<CommParts>,
+    /// Frame-burst buffers for sensing frames that carry payload (`[payload] sensing_symbols`);
+    /// without them the sensing symbols carry the fill pattern.
+    pub tx_bursts: Vec<Box<dyn DmaBuffer>>,
 }
 
 /// The pose source `[pose] source` chose; a service source is opened on the processing thread
@@ -111,6 +123,22 @@ pub struct RunLimits {
 struct Job {
     buffer: Box<dyn DmaBuffer>,
     info: FrameInfo,
+    /// The payload burst the frame sent, if not the fill pattern.
+    burst: Option<SensingBurst>,
+}
+
+/// The acquisition's ends of the sensing lane: the next frames' payload bursts, and where a
+/// burst goes back when its frame is not processed.
+struct BurstPorts {
+    next: Receiver<SensingBurst>,
+    back: Sender<SensingBurst>,
+}
+
+/// The payload stream of a running daemon: its ingest and its Tx thread.
+struct PayloadStream {
+    ingest: Ingest,
+    tx_counters: Arc<TxCounters>,
+    tx: Option<thread::JoinHandle<()>>,
 }
 
 /// A running daemon. Dropping it stops it.
@@ -119,22 +147,66 @@ pub struct Daemon {
     stats: Arc<Stats>,
     acquisition: Option<thread::JoinHandle<Result<(), DaemonError>>>,
     processing: Option<thread::JoinHandle<Result<(), DaemonError>>>,
+    payload: Option<PayloadStream>,
     service: String,
 }
 
 impl Daemon {
-    /// Configures the board, starts processing (which creates the publisher) and then
-    /// acquisition. Errors here leave RF off.
+    /// [`Daemon::start_with_payload`] without the payload stream: sensing only.
     pub fn start(config: &DaemonConfig, setup: BoardSetup, limits: RunLimits) -> Result<Daemon, DaemonError> {
+        Self::start_with_payload(config, setup, limits, None)
+    }
+
+    /// Configures the board, starts processing (which creates the publisher) and then
+    /// acquisition. With `runtime` and `[payload] enabled`, also the payload stream: the ingest
+    /// sockets on `runtime` and the Tx thread on the communication stream. Errors here leave
+    /// RF off.
+    pub fn start_with_payload(
+        config: &DaemonConfig,
+        setup: BoardSetup,
+        limits: RunLimits,
+        runtime: Option<&tokio::runtime::Handle>,
+    ) -> Result<Daemon, DaemonError> {
         config.validate()?;
-        let BoardSetup { mut board, rx_buffers, simulated, pose_source } = setup;
+        let BoardSetup { mut board, rx_buffers, simulated, pose_source, comm, tx_bursts } = setup;
         let pose_plan = PosePlan::choose(&config.pose, pose_source)?;
         let numerology = config.numerology.clone();
+        let payload_runtime = match (runtime, config.payload.enabled, comm.is_some()) {
+            (Some(runtime), true, true) => Some(runtime),
+            (Some(_), true, false) => {
+                warn!("payload stream off: this board backend has no communication stream (rascene-comm-dma)");
+                None
+            }
+            _ => None,
+        };
+        let comm_beam =
+            payload_runtime.map(|_| config.payload.beam_weights(&config.geometry(), numerology.wavelength_m()));
         board.configure(&BoardConfig {
             numerology: numerology.clone(),
             schedule: config.sensing.schedule,
             watchdog_timeout: config.watchdog_timeout(),
+            comm_beam,
         })?;
+        let comm_tx = match (payload_runtime, comm) {
+            (Some(_), Some(parts)) => Some(CommTx::open(parts, &numerology)?),
+            _ => None,
+        };
+        let (sensing_lane, burst_ports, burst_returns) = match comm_tx.is_some() && config.payload.sensing_symbols {
+            false => (None, None, None),
+            true if !matches!(config.sensing.schedule, rascene_proto::schedule::FrameSchedule::OneHot) => {
+                info!("payload stays out of the sensing symbols: a coded schedule's beams cancel toward a peer");
+                (None, None, None)
+            }
+            true if tx_bursts.is_empty() => {
+                info!("payload stays out of the sensing symbols: this board backend has no spare frame-burst buffers");
+                (None, None, None)
+            }
+            true => {
+                let (lane, next, back) = SensingLane::new(tx_bursts, &numerology, config.payload.modulation)
+                    .map_err(|e| DaemonError::Payload(e.to_string()))?;
+                (Some(lane), Some(BurstPorts { next, back: back.clone() }), Some(back))
+            }
+        };
         let waveform = SensingWaveform::fill_pattern(&numerology);
         waveform.write_burst(&numerology, board.tx_samples_mut());
         let grid = config.grid.resolve(&numerology)?;
@@ -223,6 +295,7 @@ impl Daemon {
                         pose_source,
                         job_rx,
                         free_tx,
+                        burst_returns,
                         &stats,
                         &stop,
                         max_frames,
@@ -256,7 +329,8 @@ impl Daemon {
                     for warning in realtime.apply_to_current_thread() {
                         warn!("{warning}");
                     }
-                    let result = acquisition_loop(board, rf, timeout, max_faults, free_rx, job_tx, &stats, &stop);
+                    let result =
+                        acquisition_loop(board, rf, timeout, max_faults, free_rx, job_tx, burst_ports, &stats, &stop);
                     if let Err(e) = &result {
                         error!("acquisition stopped: {e}");
                     }
@@ -266,7 +340,59 @@ impl Daemon {
                 .map_err(|_| DaemonError::ThreadDied("acquisition"))?
         };
         info!(service = service.as_str(), grid = grid_summary.as_str(), "publishing radio frames");
-        Ok(Daemon { stop, stats, acquisition: Some(acquisition), processing: Some(processing), service })
+        let mut daemon = Daemon {
+            stop,
+            stats,
+            acquisition: Some(acquisition),
+            processing: Some(processing),
+            payload: None,
+            service,
+        };
+        if let (Some(runtime), Some(comm)) = (payload_runtime, comm_tx) {
+            // On error the daemon drops here: both threads stop and RF goes off.
+            daemon.payload = Some(daemon.start_payload(config, comm, sensing_lane, runtime)?);
+        }
+        Ok(daemon)
+    }
+
+    fn start_payload(
+        &self,
+        config: &DaemonConfig,
+        comm: CommTx,
+        sensing_lane: Option<SensingLane>,
+        runtime: &tokio::runtime::Handle,
+    ) -> Result<PayloadStream, DaemonError> {
+        let in_sensing_symbols = sensing_lane.is_some();
+        let p = &config.payload;
+        let tx_counters = Arc::new(TxCounters::default());
+        let (ingest, packets) = Ingest::start(p, runtime)?;
+        let scheduler = TxScheduler::new(comm, packets, &config.numerology, p, sensing_lane, tx_counters.clone())
+            .map_err(|e| DaemonError::Payload(e.to_string()))?;
+        let stop = self.stop.clone();
+        let tx = thread::Builder::new()
+            .name("rascene-tx".into())
+            .spawn(move || scheduler.run(&stop))
+            .map_err(|_| DaemonError::ThreadDied("payload Tx"))?;
+        info!(
+            unix = %ingest.unix_socket_path().display(),
+            udp = %ingest.udp_local_addr(),
+            modulation = ?p.modulation,
+            beam_azimuth_deg = p.beam_azimuth_deg,
+            beam_elevation_deg = p.beam_elevation_deg,
+            in_sensing_symbols,
+            "payload stream: ingest open"
+        );
+        Ok(PayloadStream { ingest, tx_counters, tx: Some(tx) })
+    }
+
+    /// The payload stream's counters: ingest and Tx; `None` without the stream.
+    pub fn payload_status(&self) -> Option<(IngestSnapshot, TxSnapshot)> {
+        self.payload.as_ref().map(|p| (p.ingest.snapshot(), p.tx_counters.snapshot()))
+    }
+
+    /// Where the ingest listens: the Unix socket path and the UDP address.
+    pub fn payload_endpoints(&self) -> Option<(std::path::PathBuf, std::net::SocketAddr)> {
+        self.payload.as_ref().map(|p| (p.ingest.unix_socket_path().to_path_buf(), p.ingest.udp_local_addr()))
     }
 
     pub fn stats(&self) -> &Arc<Stats> {
@@ -293,6 +419,11 @@ impl Daemon {
     }
 
     fn join_threads(&mut self) -> Result<(), DaemonError> {
+        if let Some(tx) = self.payload.as_mut().and_then(|p| p.tx.take()) {
+            if tx.join().is_err() {
+                error!("the payload Tx thread panicked");
+            }
+        }
         let acquisition =
             self.acquisition.take().map(|h| h.join().unwrap_or(Err(DaemonError::ThreadDied("acquisition"))));
         let processing = self.processing.take().map(|h| h.join().unwrap_or(Err(DaemonError::ThreadDied("processing"))));
@@ -332,28 +463,44 @@ fn acquisition_loop(
     max_faults: u32,
     free: Receiver<Box<dyn DmaBuffer>>,
     jobs: Sender<Job>,
+    bursts: Option<BurstPorts>,
     stats: &Stats,
     stop: &AtomicBool,
 ) -> Result<(), DaemonError> {
+    // The payload burst of the frame armed now; `None`: the board's fill burst.
+    let next_burst = || bursts.as_ref().and_then(|b| b.next.try_recv().ok());
+    let give_back = |burst: Option<SensingBurst>| {
+        if let (Some(burst), Some(ports)) = (burst, bursts.as_ref()) {
+            let _ = ports.back.send(burst);
+        }
+    };
     let first = free.recv().map_err(|_| DaemonError::ThreadDied("processing"))?;
-    board.arm(first).map_err(|f| f.error)?;
+    let mut armed_burst = next_burst();
+    arm(&mut board, first, &armed_burst)?;
     board.start(rf)?;
     let mut consecutive_faults = 0u32;
     while !stop.load(Ordering::SeqCst) {
         match board.wait_frame(timeout) {
             Ok(frame) => {
                 consecutive_faults = 0;
+                // The frame's burst went out whole only if RF was on throughout: only this
+                // thread turns it back on, after a frame, so RF on now means on all along.
+                let mut sent_burst = armed_burst.take();
+                if let Some(burst) = sent_burst.as_mut() {
+                    burst.aired = board.rf_on();
+                }
                 let next = match free.try_recv() {
                     Ok(next) => Some(next),
                     Err(TryRecvError::Empty) => None,
                     Err(TryRecvError::Disconnected) => break,
                 };
                 let keeping_up = next.is_some();
+                armed_burst = next_burst();
                 match next {
                     Some(next) => {
-                        board.arm(next).map_err(|f| f.error)?;
+                        arm(&mut board, next, &armed_burst)?;
                         board.kick_watchdog();
-                        if jobs.send(Job { buffer: frame.buffer, info: frame.info }).is_err() {
+                        if jobs.send(Job { buffer: frame.buffer, info: frame.info, burst: sent_burst }).is_err() {
                             break;
                         }
                     }
@@ -361,7 +508,8 @@ fn acquisition_loop(
                         // Processing holds every buffer: drop this frame rather than wait, and
                         // do not kick the watchdog (a hung processing thread must end RF).
                         stats.dropped_processing_behind.fetch_add(1, Ordering::Relaxed);
-                        board.arm(frame.buffer).map_err(|f| f.error)?;
+                        give_back(sent_burst);
+                        arm(&mut board, frame.buffer, &armed_burst)?;
                     }
                 }
                 let rf_on = board.rf_on();
@@ -377,21 +525,32 @@ fn acquisition_loop(
                 warn!("frame lost: {}", fault.error);
                 if consecutive_faults >= max_faults {
                     stats.set_driver(board.counters());
+                    give_back(armed_burst.take());
                     return Err(DaemonError::TooManyFaults {
                         consecutive: consecutive_faults,
                         last: fault.error.to_string(),
                     });
                 }
                 if let Some(buffer) = fault.buffer {
-                    board.arm(buffer).map_err(|f| f.error)?;
+                    // The DMA was reset: the armed burst may not have gone out whole.
+                    give_back(armed_burst.take());
+                    armed_burst = next_burst();
+                    arm(&mut board, buffer, &armed_burst)?;
                 }
+                // Otherwise the transfers stay armed, the burst with them, for the next frame start.
             }
         }
         stats.set_driver(board.counters());
     }
     board.stop();
+    give_back(armed_burst.take());
     stats.rf_on.store(false, Ordering::Relaxed);
     Ok(())
+}
+
+/// Arms the next frame with its payload burst, or the board's fill burst.
+fn arm(board: &mut Board, rx: Box<dyn DmaBuffer>, burst: &Option<SensingBurst>) -> Result<(), DaemonError> {
+    board.arm_with_burst(rx, burst.as_ref().map(|b| &*b.buffer)).map_err(|f| f.error.into())
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -403,6 +562,7 @@ fn processing_loop(
     mut pose_source: Option<Box<dyn PoseSource>>,
     jobs: Receiver<Job>,
     free: Sender<Box<dyn DmaBuffer>>,
+    bursts_back: Option<Sender<SensingBurst>>,
     stats: &Stats,
     stop: &AtomicBool,
     max_frames: Option<u64>,
@@ -411,7 +571,7 @@ fn processing_loop(
     let mut published = 0u64;
     while let Ok(job) = jobs.recv() {
         let started = Instant::now();
-        let info = job.info;
+        let Job { buffer, info, burst } = job;
         if let Some(last) = last_sequence {
             let gap = info.frame_counter.saturating_sub(last + 1);
             stats.lost_in_sequence.fetch_add(gap, Ordering::Relaxed);
@@ -424,8 +584,11 @@ fn processing_loop(
         if info.clipped_samples > 0 {
             header.flags |= FLAG_ADC_CLIPPED;
         }
+        if burst.is_some() {
+            header.flags |= FLAG_PAYLOAD;
+        }
         let result = publisher.publish(header, |cells, h| {
-            let s = pipeline.process(job.buffer.as_slice(), cells);
+            let s = pipeline.process_sent(buffer.as_slice(), burst.as_ref().map(|b| b.sent.as_slice()), cells);
             h.peak = s.peak;
             h.noise_floor = s.noise_floor;
             // Looked up after the DSP, the latest moment before the outputs need it: a tracker's
@@ -452,8 +615,11 @@ fn processing_loop(
             // The outputs read the radio frame where it lies, in the loaned sample, before it is sent.
             outputs.publish(cells, h, pipeline.pair_cirs())
         });
-        // The buffer goes back before anything else can fail.
-        if free.send(job.buffer).is_err() {
+        // The buffers go back before anything else can fail.
+        if let (Some(burst), Some(back)) = (burst, bursts_back.as_ref()) {
+            let _ = back.send(burst);
+        }
+        if free.send(buffer).is_err() {
             break;
         }
         match result {

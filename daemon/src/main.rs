@@ -33,6 +33,11 @@ struct Cli {
     /// Prefix of the iceoryx2 service names (overrides publish.service_prefix).
     #[arg(long, value_name = "PREFIX")]
     service_prefix: Option<String>,
+    /// With --sim: a peer receives the payload stream and writes each packet it decodes to FILE
+    /// (records: u64 LE sequence, u16 LE stream id, u32 LE length, payload; `[sim.peer]` for
+    /// the rest of the link).
+    #[arg(long, value_name = "FILE", requires = "sim")]
+    peer_output: Option<PathBuf>,
     /// Simulated frame pacing (overrides sim.pacing): real-time, or fast (as fast as processed).
     #[arg(long, value_name = "MODE", requires = "sim", global = true)]
     pacing: Option<PacingArg>,
@@ -133,6 +138,13 @@ fn run(cli: Cli) -> Result<(), String> {
             PacingArg::Fast => SimPacing::Fast,
         };
     }
+    if let Some(output) = &cli.peer_output {
+        config.sim.peer.get_or_insert_with(Default::default).output = Some(output.clone());
+    }
+    if cli.sim && config.payload.unix_socket_path == rascened::payload::PayloadConfig::default().unix_socket_path {
+        // /run/rascene is the service's; a user's simulation gets its own runtime directory.
+        config.payload.unix_socket_path = user_runtime_dir().join("rascene").join("payload.sock");
+    }
     config.validate().map_err(|e| e.to_string())?;
     let setup = if cli.sim {
         let scene = load_scene(&config, cli.scene.as_deref()).map_err(|e| e.to_string())?;
@@ -162,16 +174,24 @@ fn run(cli: Cli) -> Result<(), String> {
         calibration::run(&config, setup, &step, *calibration_frames, base, output)?;
         return Ok(());
     }
-    let daemon = Daemon::start(&config, setup, RunLimits { max_frames: cli.frames }).map_err(|e| e.to_string())?;
-
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the I/O runtime: {e}"))?;
+    let daemon =
+        Daemon::start_with_payload(&config, setup, RunLimits { max_frames: cli.frames }, Some(runtime.handle()))
+            .map_err(|e| e.to_string())?;
     runtime.block_on(supervise(&daemon));
     daemon.join().map_err(|e| e.to_string())?;
     info!("stopped, RF off");
     Ok(())
+}
+
+/// `$XDG_RUNTIME_DIR`, else a per-user directory under /tmp.
+fn user_runtime_dir() -> PathBuf {
+    std::env::var_os("XDG_RUNTIME_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| std::env::temp_dir().join(format!("rascene-{}", nix::unistd::Uid::current())))
 }
 
 /// Prints the status line every second until a signal arrives or the daemon stops by itself.
@@ -196,7 +216,12 @@ async fn supervise(daemon: &Daemon) {
                 let elapsed = last.0.elapsed().as_secs_f64();
                 let rate = (snapshot.frames_published - last.1) as f64 / elapsed;
                 last = (Instant::now(), snapshot.frames_published);
-                info!(target: "rascened::status", "{}", snapshot.status_line(rate));
+                match daemon.payload_status() {
+                    Some((ingest, tx)) => {
+                        info!(target: "rascened::status", "{} | {ingest} | {tx}", snapshot.status_line(rate))
+                    }
+                    None => info!(target: "rascened::status", "{}", snapshot.status_line(rate)),
+                }
             }
             _ = poll.tick() => {
                 if daemon.finished() { break; }

@@ -86,8 +86,20 @@ impl Pipeline {
         self.cir.pair_cirs()
     }
 
-    /// Processes one frame burst into `out` (every cell written).
+    /// Processes one frame burst that sent the fill pattern into `out` (every cell written).
     pub fn process(&mut self, rx: &[u8], out: &mut [MaybeUninit<f32>]) -> FrameStatistics {
+        self.process_sent(rx, None, out)
+    }
+
+    /// [`Pipeline::process`] for a frame that sent `sent` (symbols x valid subcarriers, the X
+    /// its int16 samples carried: payload), or the fill pattern with `None`.
+    pub fn process_sent(
+        &mut self,
+        rx: &[u8],
+        sent: Option<&[rascene_proto::Complex32]>,
+        out: &mut [MaybeUninit<f32>],
+    ) -> FrameStatistics {
+        self.cir.set_sent(sent);
         self.cir.process(rx, &mut self.virtual_cir);
         self.beamformer.form(&self.virtual_cir, out)
     }
@@ -219,6 +231,61 @@ mod tests {
         // SAFETY: MaybeUninit<f32> and f32 share their layout, and every element was initialised above.
         let out: Vec<f32> = out.into_iter().map(|c| unsafe { c.assume_init() }).collect();
         (grid, out)
+    }
+
+    /// A frame whose symbols carry 16-QAM payload, processed with its own sent X, gives the
+    /// fill frame's radio frame; divided by the fill pattern's X instead it is noise.
+    #[test]
+    fn a_frame_carrying_payload_is_divided_by_its_own_x() {
+        let fill = setup();
+        let n = &fill.numerology;
+        let mut state = 0x1234_5678_9ABC_DEF0u64;
+        let layout = rascene_proto::payload::SymbolLayout::new(n).unwrap();
+        let mut mapped = vec![rascene_proto::Complex32::new(0.0, 0.0); n.symbols_per_frame * n.valid_subcarriers];
+        let mut bytes = vec![0u8; layout.bytes_per_symbol(rascene_proto::payload::Modulation::Qam16)];
+        for x in mapped.chunks_exact_mut(n.valid_subcarriers) {
+            for b in bytes.iter_mut() {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                *b = state as u8;
+            }
+            layout.map_symbol(&bytes, rascene_proto::payload::Modulation::Qam16, x);
+        }
+        let payload = Setup {
+            numerology: n.clone(),
+            geometry: fill.geometry.clone(),
+            waveform: SensingWaveform::from_mapped(n, &mapped),
+        };
+        let targets = [(spherical_point(4.0, 15.0, -5.0), 1.0)];
+        let spectra = pair_spectra(&fill, &targets);
+        let fill_burst = quantise(&burst_samples(&fill, FrameSchedule::OneHot, &spectra), 30.0);
+        let payload_burst = quantise(&burst_samples(&payload, FrameSchedule::OneHot, &spectra), 30.0);
+        let grid = GridConfig::default().resolve(n).unwrap();
+        let mut p =
+            Pipeline::new(n, FrameSchedule::OneHot, &fill.geometry, &fill.waveform, RangeWindow::Hann, grid, None);
+        let mut out = vec![std::mem::MaybeUninit::new(f32::NAN); p.cells()];
+        let mut frame = |p: &mut Pipeline, burst: &[u8], sent: Option<&[rascene_proto::Complex32]>| -> Vec<f32> {
+            p.process_sent(burst, sent, &mut out);
+            // SAFETY: MaybeUninit<f32> and f32 share their layout, and process_sent writes every cell.
+            out.iter().map(|c| unsafe { c.assume_init() }).collect()
+        };
+        let reference = frame(&mut p, &fill_burst, None);
+        let with_payload = frame(&mut p, &payload_burst, Some(payload.waveform.sent()));
+        let wrong_x = frame(&mut p, &payload_burst, None);
+        let again = frame(&mut p, &fill_burst, None);
+        let peak = reference[argmax(&reference)];
+        let max_error = |a: &[f32]| a.iter().zip(&reference).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / peak;
+        // The payload's int16 rounding differs from the fill's: a few 1e-4 of the peak.
+        assert!(max_error(&with_payload) < 2e-3, "payload frame vs fill frame: {}", max_error(&with_payload));
+        assert_eq!(argmax(&with_payload), argmax(&reference));
+        assert!(max_error(&wrong_x) > 0.3, "dividing by the wrong X: {}", max_error(&wrong_x));
+        assert_eq!(again, reference, "back to the fill pattern, bit for bit");
+    }
+
+    fn spherical_point(range_m: f64, azimuth_deg: f64, elevation_deg: f64) -> [f64; 3] {
+        let u = direction(azimuth_deg.to_radians(), elevation_deg.to_radians());
+        [range_m * u[0], range_m * u[1], range_m * u[2]]
     }
 
     fn argmax(v: &[f32]) -> usize {

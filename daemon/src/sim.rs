@@ -7,7 +7,7 @@ use rascene_hwsim::{Pacing, SimBoard, SimConfig};
 use crate::config::{DaemonConfig, SimPacing};
 use crate::daemon::{BoardSetup, DaemonError};
 use crate::pose::{PoseSource, SimGroundTruth};
-use crate::sim_backend::{board_parts, rx_buffer};
+use crate::sim_backend::{board_parts, comm_parts, rx_buffer};
 
 /// The scene `--sim` uses: `--scene`, else `[sim] scene`, else the built-in default room.
 pub fn load_scene(config: &DaemonConfig, cli_scene: Option<&std::path::Path>) -> Result<Scene, DaemonError> {
@@ -23,6 +23,11 @@ pub fn open_sim_board(config: &DaemonConfig, scene: Scene) -> Result<(BoardSetup
     sim.numerology = config.numerology.clone();
     sim.rf = config.sim.radio();
     sim.geometry = config.geometry();
+    sim.peer = config.sim.peer.clone().map(|mut peer| {
+        // The peer demodulates what the daemon sends.
+        peer.modulation = config.payload.modulation;
+        peer
+    });
     sim.pacing = match config.sim.pacing {
         SimPacing::RealTime => Pacing::RealTime,
         SimPacing::Fast => Pacing::Fast,
@@ -32,5 +37,11 @@ pub fn open_sim_board(config: &DaemonConfig, scene: Scene) -> Result<(BoardSetup
     let driver = Board::open(board_parts(&board, frame_bytes))?;
     let rx_buffers = (0..config.board.rx_buffers).map(|_| rx_buffer(&board, frame_bytes)).collect();
     let pose_source = Some(Box::new(SimGroundTruth(board.clone())) as Box<dyn PoseSource + Send>);
-    Ok((BoardSetup { board: driver, rx_buffers, simulated: true, pose_source }, board))
+    let comm_bytes = config.payload.symbols_per_transfer
+        * config.numerology.symbol_len()
+        * rascene_proto::regmap::dma::BYTES_PER_SAMPLE;
+    let comm = Some(comm_parts(&board, comm_bytes));
+    // Two payload bursts: one on air while the next is modulated.
+    let tx_bursts = (0..2).map(|_| rx_buffer(&board, frame_bytes)).collect();
+    Ok((BoardSetup { board: driver, rx_buffers, simulated: true, pose_source, comm, tx_bursts }, board))
 }

@@ -3,7 +3,7 @@
 use std::io;
 use std::time::Duration;
 
-use rascene_driver::{BoardParts, DmaBuffer, Interrupt, RegisterBlock, SpiBus};
+use rascene_driver::{BoardParts, CommParts, DmaBuffer, Interrupt, RegisterBlock, SpiBus};
 use rascene_hwsim::{Device, DmaRegion, SimBoard};
 
 struct SimRegisters {
@@ -106,4 +106,13 @@ pub fn board_parts(board: &SimBoard, tx_bytes: usize) -> BoardParts {
 /// An Rx buffer of `bytes` in the simulated board's memory.
 pub fn rx_buffer(board: &SimBoard, bytes: usize) -> Box<dyn DmaBuffer> {
     Box::new(SimDmaBuffer(board.alloc_dma(bytes)))
+}
+
+/// The communication stream's parts over `board`: its DMA and two buffers of `buffer_bytes`.
+pub fn comm_parts(board: &SimBoard, buffer_bytes: usize) -> CommParts {
+    CommParts {
+        core: Box::new(SimRegisters { board: board.clone(), device: Device::Core }),
+        dma: Box::new(SimRegisters { board: board.clone(), device: Device::CommDma }),
+        buffers: [rx_buffer(board, buffer_bytes), rx_buffer(board, buffer_bytes)],
+    }
 }

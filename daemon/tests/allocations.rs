@@ -147,6 +147,7 @@ fn the_drivers_frame_cycle_allocates_nothing() {
             numerology: numerology.clone(),
             schedule: FrameSchedule::OneHot,
             watchdog_timeout: Duration::from_millis(500),
+            comm_beam: None,
         })
         .unwrap();
     let mut spare = Some(rx_buffer(&sim, frame_bytes));

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::regmap::{core, dma};
-use rascene_proto::schedule::FrameSchedule;
+use rascene_proto::schedule::{BeamWeights, FrameSchedule};
 use tracing::{debug, info, warn};
 
 use crate::backend::{BoardParts, DmaBuffer, Interrupt, RegisterBlock};
@@ -23,6 +23,9 @@ pub struct BoardConfig {
     pub schedule: FrameSchedule,
     /// The FPGA turns RF off when not kicked within this time.
     pub watchdog_timeout: Duration,
+    /// The Tx weights of the communication beam: programmed after the sensing beams and
+    /// enabled for the communication stream (register map 1.1). `None`: the stream is off.
+    pub comm_beam: Option<BeamWeights>,
 }
 
 /// What the board reports about itself at open.
@@ -91,6 +94,8 @@ pub struct Board {
     sivers: Sivers,
     tx_buffer: Box<dyn DmaBuffer>,
     armed_rx: Option<Box<dyn DmaBuffer>>,
+    /// Physical address of the Tx burst of the armed frame.
+    armed_tx_phys: u64,
     /// When the armed Rx transfer was started: a frame must complete within the wait timeout of
     /// it, however many error interrupts arrive meanwhile.
     armed_at: Instant,
@@ -132,6 +137,7 @@ impl Board {
             sivers,
             tx_buffer,
             armed_rx: None,
+            armed_tx_phys: 0,
             armed_at: Instant::now(),
             identity: BoardIdentity { core_version: version, chip_id, temperature_c },
             frame_bytes: 0,
@@ -185,7 +191,16 @@ impl Board {
         }
         self.frame_bytes = frame_bytes;
 
-        self.sivers.program_beams(BeamTable::Tx, &config.schedule.tx_beams())?;
+        let mut tx_beams = config.schedule.tx_beams();
+        let comm_beam_index = tx_beams.len();
+        let minor = self.identity.core_version as u16;
+        if let Some(weights) = config.comm_beam {
+            if minor < core::VERSION_MINOR_COMM {
+                return Err(DriverError::NoCommStream { found_major: core::VERSION_MAJOR, found_minor: minor });
+            }
+            tx_beams.push(weights);
+        }
+        self.sivers.program_beams(BeamTable::Tx, &tx_beams)?;
         self.sivers.program_beams(BeamTable::Rx, &config.schedule.rx_beams())?;
 
         let c = &self.core;
@@ -206,8 +221,14 @@ impl Board {
                 }
             }
         }
+        if config.comm_beam.is_some() {
+            c.write32(core::COMM_BEAM, core::comm_beam_word(comm_beam_index as u8, u16::MAX));
+            c.write32(core::COMM_CONTROL, core::COMM_CONTROL_ENABLE);
+        } else if minor >= core::VERSION_MINOR_COMM {
+            c.write32(core::COMM_CONTROL, 0);
+        }
         c.write32(core::IRQ_ENABLE, core::IRQ_FRAME_DONE | core::IRQ_ERROR);
-        debug!(frame_bytes, "board configured");
+        debug!(frame_bytes, comm = config.comm_beam.is_some(), "board configured");
         Ok(())
     }
 
@@ -274,8 +295,29 @@ impl Board {
         self.armed_rx.is_some()
     }
 
-    /// Hands `rx` to the S2MM channel for the next frame and re-arms MM2S with the Tx burst.
-    pub fn arm(&mut self, mut rx: Box<dyn DmaBuffer>) -> Result<(), FrameFault> {
+    /// Hands `rx` to the S2MM channel for the next frame and re-arms MM2S with the board's own
+    /// Tx burst ([`Board::tx_samples_mut`]).
+    pub fn arm(&mut self, rx: Box<dyn DmaBuffer>) -> Result<(), FrameFault> {
+        self.arm_with_burst(rx, None)
+    }
+
+    /// [`Board::arm`] with the next frame's Tx burst in `burst` (a frame burst the caller wrote
+    /// and synced for the device), or the board's own with `None`. The caller must not touch
+    /// `burst` until this frame has completed or faulted: the core reads it at the frame start.
+    pub fn arm_with_burst(
+        &mut self,
+        mut rx: Box<dyn DmaBuffer>,
+        burst: Option<&dyn DmaBuffer>,
+    ) -> Result<(), FrameFault> {
+        if let Some(b) = burst {
+            if b.len() < self.frame_bytes {
+                let have = b.len();
+                return Err(FrameFault {
+                    error: DriverError::BufferTooSmall { have, need: self.frame_bytes },
+                    buffer: Some(rx),
+                });
+            }
+        }
         if self.armed_rx.is_some() {
             // Only one direct-mode transfer can be outstanding; keep the armed one.
             return Err(FrameFault { error: DriverError::NotArmed, buffer: Some(rx) });
@@ -291,6 +333,7 @@ impl Board {
         if let Err(e) = rx.sync_for_device(0, self.frame_bytes) {
             return Err(FrameFault { error: DriverError::Sync(e), buffer: Some(rx) });
         }
+        self.armed_tx_phys = burst.map_or(self.tx_buffer.phys_addr(), |b| b.phys_addr());
         self.start_tx();
         start_channel(&*self.dma, &S2MM, rx.phys_addr(), self.frame_bytes as u32);
         self.armed_rx = Some(rx);
@@ -405,9 +448,9 @@ impl Board {
         }
     }
 
-    /// Starts MM2S on the Tx burst.
+    /// Starts MM2S on the armed Tx burst.
     fn start_tx(&self) {
-        start_channel(&*self.dma, &MM2S, self.tx_buffer.phys_addr(), self.frame_bytes as u32);
+        start_channel(&*self.dma, &MM2S, self.armed_tx_phys, self.frame_bytes as u32);
     }
 
     fn reset_and_return(&mut self, error: DriverError) -> FrameFault {

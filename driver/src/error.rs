@@ -15,6 +15,11 @@ pub enum DriverError {
          {expected_major} (any minor)"
     )]
     WrongVersion { expected_major: u16, found_major: u16, found_minor: u16 },
+    #[error(
+        "the sensing core speaks register map {found_major}.{found_minor}: the communication stream needs {}.{} or later",
+        rascene_proto::regmap::core::VERSION_MAJOR, rascene_proto::regmap::core::VERSION_MINOR_COMM
+    )]
+    NoCommStream { found_major: u16, found_minor: u16 },
     #[error("the Sivers chip does not answer as expected: chip id {found:#010x}, expected one of {}",
         .expected.iter().map(|id| format!("{id:#010x}")).collect::<Vec<_>>().join(", "))]
     ChipMismatch { expected: Vec<u32>, found: u32 },

@@ -3,7 +3,22 @@
 //!
 //! Threads: register accesses run in the caller's thread under one lock; the board's own thread
 //! runs the frame trigger and the watchdog, and synthesises each frame outside the lock (so
-//! register reads never wait for a frame's DSP). It stops when the last [`SimBoard`] handle drops.
+//! register reads never wait for a frame's DSP); the communication thread (`hwsim-comm`) airs
+//! the communication stream symbol by symbol, each symbol's DSP (the remote peer's receiver,
+//! [`crate::peer`]) outside the lock too. Both stop when the last [`SimBoard`] handle drops.
+//!
+//! The peer also receives every radiated sensing burst (its sensing lane): at the frame start
+//! the board thread copies the Tx burst out of the MM2S buffer into a bounded queue (waiting for
+//! room rather than dropping a burst), which the communication thread, the peer's owner, drains
+//! before airing its next symbol, outside the lock, while the board thread synthesises the
+//! frame. The stream does not air while the peer takes a burst.
+//!
+//! Sensing has priority over the stream: a symbol is aired only while no burst is active and no
+//! frame start is waiting (STATUS.COMM_ACTIVE is set while the stream is airing). A frame start
+//! that finds the stream airing asks it to yield and waits for the symbol in progress; FRAME_ACTIVE
+//! is set only once COMM_ACTIVE is clear, and no symbol starts while FRAME_ACTIVE is set. The
+//! stream is not paced: it airs as fast as the peer processes (far slower than real time), so
+//! "a symbol starts only if it ends before the next frame start" holds in this sense only.
 //!
 //! Time: the board clock counts sample clocks and is reported in ns. It follows the wall clock,
 //! but while the trigger runs it never passes the next frame start before that frame has
@@ -23,6 +38,12 @@
 //! - An MM2S transfer longer than a burst completes at the frame (the core drains the rest).
 //! - A channel's DMADecErr is raised when LENGTH is written if `[address, address + LENGTH)` is
 //!   not inside one DMA region.
+//! - Communication stream: the symbol shape is read from FFT_SIZE and CP_LEN before every symbol
+//!   (the stream pauses while they are out of range). A transfer ends as soon as no whole symbol
+//!   is left to air, whether or not the stream could air: with no remainder IOC_Irq, with a
+//!   remainder DMAIntErr. ERROR.COMM_BEAM (no IRQ_STATUS.ERROR) is raised once per transfer and
+//!   COMM_BEAM word, when a transfer is armed with COMM_ENABLE set and the Tx vector unprogrammed.
+//!   A symbol cut short by a channel reset or a stop (RS cleared) is not counted.
 
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -38,18 +59,22 @@ use thiserror::Error;
 use crate::dma_memory::{DmaAddressSpace, DmaMemory, DmaRegion};
 use crate::faults::Fault;
 use crate::ground_truth::{self, FieldOfView, GroundTruth};
+use crate::peer::{LinkKey, Peer, PeerConfig, PeerStats, SensingBurst};
 use crate::rf::RfParams;
 use crate::scene::Scene;
 use crate::sivers::{AwvTable, SiversChip, WeightDecoding};
 use crate::synth::{FrameJob, FrameShape, FrameSynthesizer, SymbolBeams};
 
-/// The two register maps of the board.
+/// The register maps of the board.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Device {
     /// The sensing core, `rascene-core` ([`regs::MAP_SIZE`] bytes).
     Core,
     /// The AXI DMA, `rascene-dma` ([`dma::MAP_SIZE`] bytes).
     Dma,
+    /// The communication stream's AXI DMA, `rascene-comm-dma` ([`dma::MAP_SIZE`] bytes): MM2S
+    /// only, at the MM2S offsets; the S2MM offsets read 0 and ignore writes (register map 1.1).
+    CommDma,
 }
 
 /// When frames start.
@@ -78,6 +103,9 @@ pub struct SimConfig {
     /// Die temperature of the Sivers chip at power-up, degrees Celsius; it then warms as
     /// `rf.impairments` describes (the temperature register follows).
     pub temperature_c: f64,
+    /// The remote receiver of the payload (the communication stream and the radiated sensing
+    /// bursts); None: both are aired, nobody listens.
+    pub peer: Option<PeerConfig>,
 }
 
 impl SimConfig {
@@ -95,6 +123,7 @@ impl SimConfig {
             core_id: regs::ID_VALUE,
             core_version: regs::VERSION_VALUE,
             temperature_c: 45.0,
+            peer: None,
         }
     }
 }
@@ -113,6 +142,13 @@ const DMACR_RESET_VALUE: u32 = 0x0001_0002;
 const DMA_LENGTH_MASK: u32 = dma::MAX_LENGTH_BYTES as u32;
 /// Longest the board thread sleeps without re-checking its state.
 const IDLE_POLL: Duration = Duration::from_millis(250);
+/// Communication symbols the comm DMA reads ahead of the one on air (one copy out of the
+/// transfer's memory per chunk).
+const COMM_CHUNK_SYMBOLS: usize = 64;
+/// Radiated sensing bursts queued for the peer at most (1.33 MB each at the default
+/// numerology); a frame that finds the queue full waits for room (the radio's output is never
+/// dropped).
+const SENSING_QUEUE_BURSTS: usize = 4;
 
 struct ArmedTransfer {
     memory: Arc<DmaMemory>,
@@ -120,6 +156,11 @@ struct ArmedTransfer {
     len: usize,
     /// Waiting for a TLAST that never came: takes no more data until the channel is reset.
     stuck: bool,
+    /// Communication stream: bytes and symbols aired so far.
+    consumed: usize,
+    aired: u64,
+    /// Communication stream: an injected error (DMASR bit) after that many symbols.
+    fault: Option<(u32, u64)>,
 }
 
 /// One AXI DMA channel (MM2S or S2MM) in direct register mode.
@@ -189,7 +230,15 @@ impl DmaChannel {
         match space.resolve(self.address, length as usize) {
             Some((memory, offset)) => {
                 self.idle = false;
-                self.transfer = Some(ArmedTransfer { memory, offset, len: length as usize, stuck: false });
+                self.transfer = Some(ArmedTransfer {
+                    memory,
+                    offset,
+                    len: length as usize,
+                    stuck: false,
+                    consumed: 0,
+                    aired: 0,
+                    fault: None,
+                });
             }
             None => self.fail(dma::DMASR_DMA_DEC_ERR),
         }
@@ -296,6 +345,12 @@ struct CoreRegisters {
     frames_dropped: u32,
     frame_active: bool,
     sequencer: Vec<[u32; 2]>,
+    comm_control: u32,
+    comm_beam: u32,
+    comm_symbols: u64,
+    comm_symbols_hi_latch: u32,
+    /// STATUS.COMM_ACTIVE: the stream is airing (a symbol is on air or the next follows at once).
+    comm_active: bool,
     /// Board time of the next frame start while the trigger runs.
     next_frame_ticks: u64,
 }
@@ -325,6 +380,11 @@ impl CoreRegisters {
             frames_dropped: 0,
             frame_active: false,
             sequencer: vec![[0; 2]; regs::SEQUENCER_TABLE_ENTRIES],
+            comm_control: 0,
+            comm_beam: 0,
+            comm_symbols: 0,
+            comm_symbols_hi_latch: 0,
+            comm_active: false,
             next_frame_ticks: 0,
         }
     }
@@ -351,12 +411,21 @@ impl CoreRegisters {
             && (self.frame_period as u64) >= (shape.symbols * shape.symbol_samples()) as u64;
         valid.then_some(shape)
     }
+
+    /// (FFT_SIZE, CP_LEN) of the next communication symbol, if the registers hold a valid shape.
+    fn comm_symbol_shape(&self) -> Option<(usize, usize)> {
+        let (fft_size, cp_len) = (self.fft_size as usize, self.cp_len as usize);
+        ((64..=8192).contains(&fft_size) && fft_size.is_power_of_two() && cp_len < fft_size)
+            .then_some((fft_size, cp_len))
+    }
 }
 
 struct BoardState {
     core: CoreRegisters,
     mm2s: DmaChannel,
     s2mm: DmaChannel,
+    /// The MM2S channel of `rascene-comm-dma`.
+    comm_dma: DmaChannel,
     regions: DmaAddressSpace,
     chip: SiversChip,
     clock: BoardClock,
@@ -372,10 +441,31 @@ struct BoardState {
     generations_at_last_start: (u64, u64),
     /// Injected frame faults, oldest first ([`SimBoard::inject`]).
     pending_faults: std::collections::VecDeque<Fault>,
+    /// Injected communication faults, oldest first: each hits the next transfer started.
+    pending_comm_faults: std::collections::VecDeque<Fault>,
+    /// A frame start is waiting for the stream to yield (the symbol on air to end).
+    frame_request: bool,
+    /// The (transfer generation, COMM_BEAM word) ERROR.COMM_BEAM was last raised for.
+    comm_beam_error_for: Option<(u64, u32)>,
+    /// Communication symbols aired since the board was created (not cleared by reset).
+    comm_symbols_total: u64,
+    /// The peer's statistics as of the last aired symbol or received sensing burst, when a
+    /// peer listens.
+    peer_stats: Option<PeerStats>,
+    /// Radiated sensing bursts waiting for the peer (board thread to communication thread), at
+    /// most [`SENSING_QUEUE_BURSTS`].
+    sensing_queue: std::collections::VecDeque<SensingBurst>,
+    /// Received bursts' buffers, for the next frames.
+    sensing_pool: Vec<SensingBurst>,
+    /// Sensing bursts queued for the peer, and received by it, since the board was created.
+    sensing_bursts_queued: u64,
+    sensing_bursts_received: u64,
     shutdown: bool,
     /// Set when a change may fire the interrupt or move a deadline of the board thread.
     irq_changed: bool,
     trigger_changed: bool,
+    /// Set when a change may let the communication stream air (or stop it).
+    comm_changed: bool,
 }
 
 impl BoardState {
@@ -418,6 +508,8 @@ impl BoardState {
         self.core.adc_clip_count = 0;
         self.core.adc_clipped = false;
         self.core.frames_dropped = 0;
+        self.core.comm_control = 0;
+        self.core.comm_symbols = 0;
     }
 
     fn stop_trigger(&mut self, now: Instant) {
@@ -479,6 +571,7 @@ impl BoardState {
                 (c.frame_active, regs::STATUS_FRAME_ACTIVE),
                 (c.watchdog_expired, regs::STATUS_WATCHDOG_EXPIRED),
                 (c.adc_clipped, regs::STATUS_ADC_CLIPPED),
+                (c.comm_active, regs::STATUS_COMM_ACTIVE),
             ]
             .iter()
             .filter(|(set, _)| *set)
@@ -502,6 +595,10 @@ impl BoardState {
             regs::BOARD_TIME_HI => c.board_time_hi_latch,
             regs::ADC_CLIP_COUNT => c.adc_clip_count,
             regs::FRAMES_DROPPED => c.frames_dropped,
+            regs::COMM_CONTROL => c.comm_control,
+            regs::COMM_BEAM => c.comm_beam,
+            regs::COMM_SYMBOLS_LO => latch_low(c.comm_symbols, &mut c.comm_symbols_hi_latch),
+            regs::COMM_SYMBOLS_HI => c.comm_symbols_hi_latch,
             o if sequencer_slot(o).is_some() => {
                 let (entry, word) = sequencer_slot(o).expect("checked by the guard");
                 c.sequencer[entry][word]
@@ -511,6 +608,8 @@ impl BoardState {
     }
 
     fn write_core(&mut self, offset: usize, value: u32, now: Instant) {
+        // Any core write may let the stream air or stop it (RF, COMM_*, the symbol shape).
+        self.comm_changed = true;
         match offset {
             regs::CONTROL => self.write_control(value, now),
             regs::ERROR => self.core.error &= !value,
@@ -532,6 +631,15 @@ impl BoardState {
                 if value == regs::WATCHDOG_KICK_MAGIC && self.core.watchdog_started.is_some() {
                     self.core.watchdog_started = Some(now);
                 }
+            }
+            regs::COMM_CONTROL => {
+                self.core.comm_control = value & regs::COMM_CONTROL_ENABLE;
+                self.check_comm_beam();
+            }
+            regs::COMM_BEAM => {
+                let (beam, mask) = regs::parse_comm_beam_word(value);
+                self.core.comm_beam = regs::comm_beam_word(beam, mask);
+                self.check_comm_beam();
             }
             o => {
                 if let Some((entry, word)) = sequencer_slot(o) {
@@ -588,6 +696,149 @@ impl BoardState {
         }
     }
 
+    fn read_comm_dma(&self, offset: usize) -> u32 {
+        let c = &self.comm_dma;
+        match offset {
+            dma::MM2S_DMACR => c.dmacr,
+            dma::MM2S_DMASR => c.dmasr(),
+            dma::MM2S_SA => c.address as u32,
+            dma::MM2S_SA_MSB => (c.address >> 32) as u32,
+            dma::MM2S_LENGTH => c.length,
+            _ => 0,
+        }
+    }
+
+    fn write_comm_dma(&mut self, offset: usize, value: u32) {
+        self.comm_changed = true;
+        let c = &mut self.comm_dma;
+        match offset {
+            // This DMA's reset resets its own (only) channel.
+            dma::MM2S_DMACR if value & dma::DMACR_RESET != 0 => c.reset(),
+            dma::MM2S_DMACR => c.write_dmacr(value),
+            dma::MM2S_DMASR => c.flags &= !(value & dma::DMASR_IRQS),
+            dma::MM2S_SA => c.address = (c.address & !0xFFFF_FFFF) | value as u64,
+            dma::MM2S_SA_MSB => c.address = (c.address & 0xFFFF_FFFF) | ((value as u64) << 32),
+            dma::MM2S_LENGTH => {
+                let before = c.generation;
+                c.start(value, &self.regions);
+                if c.generation != before {
+                    if let Some(transfer) = c.transfer.as_mut() {
+                        if let Some(Fault::CommDmaError { error, after_symbols }) = self.pending_comm_faults.pop_front()
+                        {
+                            transfer.fault = Some((error.dmasr_bit(), after_symbols as u64));
+                        }
+                    }
+                }
+                self.check_comm_beam();
+            }
+            _ => {}
+        }
+    }
+
+    /// ERROR.COMM_BEAM, once per transfer and beam word: a transfer waits with COMM_ENABLE set
+    /// on a Tx vector the Sivers table does not hold. Not an interrupt.
+    fn check_comm_beam(&mut self) {
+        if self.core.comm_control & regs::COMM_CONTROL_ENABLE == 0 || self.comm_dma.transfer.is_none() {
+            return;
+        }
+        let (beam, _) = regs::parse_comm_beam_word(self.core.comm_beam);
+        let key = (self.comm_dma.generation, self.core.comm_beam);
+        if !self.chip.is_programmed(AwvTable::Tx, beam as usize) && self.comm_beam_error_for != Some(key) {
+            self.core.error |= regs::ERROR_COMM_BEAM;
+            self.comm_beam_error_for = Some(key);
+        }
+    }
+
+    /// Ends the communication transfer when nothing is left to air: complete (IOC_Irq, LENGTH =
+    /// bytes), DMAIntErr for a partial last symbol, or the injected error once its symbols
+    /// are aired.
+    fn end_comm_transfer_if_done(&mut self) {
+        let Some((fft_size, cp_len)) = self.core.comm_symbol_shape() else { return };
+        let symbol_bytes = (fft_size + cp_len) * dma::BYTES_PER_SAMPLE;
+        let Some(t) = self.comm_dma.transfer.as_ref() else { return };
+        let remaining = t.len - t.consumed;
+        let fault_due = t.fault.filter(|&(_, after)| t.aired >= after).map(|(bit, _)| bit);
+        let (len, generation) = (t.len as u32, self.comm_dma.generation);
+        if let Some(bit) = fault_due {
+            self.comm_dma.fail(bit);
+        } else if remaining < symbol_bytes {
+            match (remaining, t.fault) {
+                (_, Some((bit, _))) => self.comm_dma.fail(bit),
+                (0, None) => self.comm_dma.finish(generation, len),
+                (_, None) => self.comm_dma.fail(dma::DMASR_DMA_INT_ERR),
+            }
+        }
+    }
+
+    /// The communication thread's next step: the next symbol to air, or nothing (paused, or no
+    /// transfer). Sets STATUS.COMM_ACTIVE accordingly.
+    fn comm_plan(&mut self) -> Option<CommJob> {
+        self.end_comm_transfer_if_done();
+        self.check_comm_beam();
+        let job = self.next_comm_job();
+        if self.core.comm_active && job.is_none() {
+            // A frame start may be waiting for the stream to yield.
+            self.trigger_changed = true;
+        }
+        self.core.comm_active = job.is_some();
+        job
+    }
+
+    fn next_comm_job(&self) -> Option<CommJob> {
+        let c = &self.core;
+        if c.frame_active || self.frame_request || c.comm_control & regs::COMM_CONTROL_ENABLE == 0 || !c.rf_on() {
+            return None;
+        }
+        let t = self.comm_dma.transfer.as_ref()?;
+        let (fft_size, cp_len) = c.comm_symbol_shape()?;
+        let (beam, mask) = regs::parse_comm_beam_word(c.comm_beam);
+        if !self.chip.is_programmed(AwvTable::Tx, beam as usize) {
+            return None;
+        }
+        let symbol_bytes = (fft_size + cp_len) * dma::BYTES_PER_SAMPLE;
+        let mut to_air = ((t.len - t.consumed) / symbol_bytes) as u64;
+        if let Some((_, after)) = t.fault {
+            to_air = to_air.min(after.saturating_sub(t.aired));
+        }
+        if to_air == 0 {
+            return None;
+        }
+        Some(CommJob {
+            generation: self.comm_dma.generation,
+            at: t.consumed,
+            symbol_bytes,
+            fft_size,
+            cp_len,
+            last: to_air == 1,
+            memory: Arc::clone(&t.memory),
+            memory_offset: t.offset,
+            ahead: to_air.min(COMM_CHUNK_SYMBOLS as u64) as usize,
+            link_key: (c.comm_beam, self.chip.table_generation(AwvTable::Tx)),
+            weights: masked(self.chip.weights(AwvTable::Tx, beam as usize), mask),
+        })
+    }
+
+    /// The symbol of `job` has been aired.
+    fn comm_aired(&mut self, job: &CommJob, peer_stats: Option<PeerStats>) {
+        if self.comm_dma.generation == job.generation {
+            if let Some(t) = self.comm_dma.transfer.as_mut() {
+                t.consumed += job.symbol_bytes;
+                t.aired += 1;
+                self.core.comm_symbols += 1;
+                self.comm_symbols_total += 1;
+            }
+        }
+        if peer_stats.is_some() {
+            self.peer_stats = peer_stats;
+        }
+        self.end_comm_transfer_if_done();
+        if self.frame_request {
+            // Sensing has priority: yield after this symbol.
+            self.core.comm_active = false;
+            self.trigger_changed = true;
+        }
+    }
+
     fn frame_due(&self, now: Instant, pacing: Pacing) -> bool {
         if !self.core.enable {
             return false;
@@ -610,8 +861,9 @@ impl BoardState {
         wake
     }
 
-    /// The frame start: counter, timestamp, checks, and the job of the frame if there is one.
-    fn begin_frame(&mut self, now: Instant, pacing: Pacing) -> Option<FrameStart> {
+    /// The frame start: counter, timestamp, checks, and the job of the frame if there is one
+    /// (with, when a peer listens and the frame radiates, the burst for the peer to fill).
+    fn begin_frame(&mut self, now: Instant, pacing: Pacing, peer_listens: bool) -> Option<FrameStart> {
         let frame_ticks = self.core.next_frame_ticks;
         self.core.frame_count += 1;
         self.core.frame_timestamp_ns = self.clock.ns(frame_ticks);
@@ -656,7 +908,7 @@ impl BoardState {
         if tx.is_none() && rx.is_none() {
             return None;
         }
-        let beams = entries
+        let beams: Vec<SymbolBeams> = entries
             .iter()
             .map(|&entry| SymbolBeams {
                 entry,
@@ -666,14 +918,29 @@ impl BoardState {
             .collect();
         self.core.frame_active = true;
         let (frame_scene, frame_scene_generation) = self.scene_for_frame();
+        let tx_armed = tx.is_some();
+        let radiating_from = tx.filter(|_| self.core.rf_on());
+        let peer_burst = (peer_listens && radiating_from.is_some()).then(|| {
+            let mut burst = self.sensing_pool.pop().unwrap_or_default();
+            let generation = self.chip.table_generation(AwvTable::Tx);
+            burst.fft_size = shape.fft_size;
+            burst.cp_len = shape.cp_len;
+            burst.symbols.clear();
+            burst.symbols.extend(beams.iter().map(|b: &SymbolBeams| {
+                let key = (regs::comm_beam_word(b.entry.tx_beam, b.entry.tx_element_mask), generation);
+                (key, b.tx_weights)
+            }));
+            burst
+        });
         Some(FrameStart {
-            complete: tx.is_some() && rx.is_some(),
-            mm2s_generation: tx.is_some().then_some(self.mm2s.generation),
+            peer_burst,
+            complete: tx_armed && rx.is_some(),
+            mm2s_generation: tx_armed.then_some(self.mm2s.generation),
             s2mm_generation: rx.is_some().then_some(self.s2mm.generation),
             job: FrameJob {
                 shape,
                 beams,
-                radiating_from: tx.filter(|_| self.core.rf_on()),
+                radiating_from,
                 receive_into: rx,
                 scene: frame_scene,
                 scene_generation: frame_scene_generation,
@@ -684,6 +951,7 @@ impl BoardState {
 
     fn finish_frame(&mut self, start: &FrameStart, clipped: u32) {
         self.core.frame_active = false;
+        self.comm_changed = true;
         let burst = start.job.shape.burst_bytes() as u32;
         let fault = if start.complete { self.pending_faults.pop_front() } else { None };
         let mut frame_done = start.complete;
@@ -716,9 +984,63 @@ impl BoardState {
     }
 }
 
+/// One communication symbol to air, captured under the board lock.
+struct CommJob {
+    /// The comm channel's transfer generation: the symbol counts only for the same transfer.
+    generation: u64,
+    /// Byte offset of the symbol in the transfer.
+    at: usize,
+    symbol_bytes: usize,
+    fft_size: usize,
+    cp_len: usize,
+    /// The last symbol the transfer airs (the peer flushes its output before the completion).
+    last: bool,
+    memory: Arc<DmaMemory>,
+    /// Offset of the transfer in `memory`.
+    memory_offset: usize,
+    /// Whole symbols from `at` the DMA may read ahead (at most [`COMM_CHUNK_SYMBOLS`]).
+    ahead: usize,
+    link_key: LinkKey,
+    /// COMM_BEAM's Tx weights as the chip holds them, zero on disabled elements.
+    weights: rascene_proto::schedule::BeamWeights,
+}
+
+/// Symbols the comm DMA has read out of the transfer's memory ahead of airing them.
+#[derive(Default)]
+struct CommChunk {
+    generation: u64,
+    /// Transfer byte offset of `bytes[0]`.
+    start: usize,
+    symbol_bytes: usize,
+    bytes: Vec<u8>,
+}
+
+impl CommChunk {
+    /// The bytes of `job`'s symbol, reading the next chunk from memory when they are not held.
+    fn symbol(&mut self, job: &CommJob) -> &[u8] {
+        let held = self.generation == job.generation
+            && self.symbol_bytes == job.symbol_bytes
+            && job.at >= self.start
+            && job.at + job.symbol_bytes <= self.start + self.bytes.len();
+        if !held {
+            self.generation = job.generation;
+            self.start = job.at;
+            self.symbol_bytes = job.symbol_bytes;
+            self.bytes.resize(job.ahead * job.symbol_bytes, 0);
+            // The DMA ownership protocol gives the transfer's bytes to the engine until it ends;
+            // a transfer replaced meanwhile changes the generation and its symbol is not counted.
+            job.memory.read_into(job.memory_offset + job.at, &mut self.bytes);
+        }
+        let from = job.at - self.start;
+        &self.bytes[from..from + job.symbol_bytes]
+    }
+}
+
 /// A started frame: its synthesis job and what completes when it is done.
 struct FrameStart {
     job: FrameJob,
+    /// The radiated burst for the peer (its bytes still to be read), when a peer listens.
+    peer_burst: Option<SensingBurst>,
     /// Both channels held a complete frame: FRAME_DONE at the end.
     complete: bool,
     mm2s_generation: Option<u64>,
@@ -755,14 +1077,20 @@ struct BoardConstants {
     core_id: u32,
     core_version: u32,
     pacing: Pacing,
+    /// A peer listens: radiated sensing bursts are queued for it.
+    peer_listens: bool,
 }
 
 struct Shared {
     state: Mutex<BoardState>,
-    /// Wakes the board thread (trigger or deadline change, shutdown).
+    /// Wakes the board thread (trigger or deadline change, the stream yielded, shutdown).
     trigger: Condvar,
+    /// Wakes the communication thread (a change that may let the stream air, shutdown).
+    comm: Condvar,
     /// Wakes `irq_wait` callers.
     interrupt: Condvar,
+    /// Wakes `peer_sync` callers (the peer received a sensing burst).
+    peer: Condvar,
     constants: BoardConstants,
 }
 
@@ -791,6 +1119,9 @@ impl Shared {
         if std::mem::take(&mut state.trigger_changed) {
             self.trigger.notify_all();
         }
+        if std::mem::take(&mut state.comm_changed) {
+            self.comm.notify_all();
+        }
     }
 }
 
@@ -802,16 +1133,34 @@ fn run_board(shared: Arc<Shared>, mut synthesizer: FrameSynthesizer) {
         let now = Instant::now();
         state.service_watchdog(now);
         if state.frame_due(now, pacing) {
-            let start = state.begin_frame(now, pacing);
+            if state.core.comm_active {
+                // Sensing has priority: the stream yields after the symbol on air.
+                state.frame_request = true;
+                shared.notify(&mut state);
+                state = shared.trigger.wait_timeout(state, IDLE_POLL).unwrap_or_else(|p| p.into_inner()).0;
+                continue;
+            }
+            state.frame_request = false;
+            let start = state.begin_frame(now, pacing, shared.constants.peer_listens);
+            // Without a burst the stream resumes at once; with one it waits for finish_frame.
+            state.comm_changed = true;
             shared.notify(&mut state);
-            if let Some(start) = start {
+            if let Some(mut start) = start {
                 drop(state);
+                if let Some(burst) = start.peer_burst.take() {
+                    queue_for_peer(&shared, &start.job, burst);
+                }
                 let clipped = synthesizer.run(&start.job);
                 state = shared.lock();
                 state.finish_frame(&start, clipped);
                 shared.notify(&mut state);
             }
             continue;
+        }
+        if std::mem::take(&mut state.frame_request) {
+            // The frame start that asked for the stream to yield is no longer due (ENABLE cleared).
+            state.comm_changed = true;
+            shared.notify(&mut state);
         }
         let wake = state.next_wakeup(now);
         state.trigger_changed = false;
@@ -820,19 +1169,123 @@ fn run_board(shared: Arc<Shared>, mut synthesizer: FrameSynthesizer) {
     }
 }
 
-/// Owns the board thread; dropping the last [`SimBoard`] drops this and stops the thread.
+/// The board thread, at a frame that radiates while a peer listens: copies the Tx burst out of
+/// the MM2S buffer (which the frame owns until it completes) into `burst` and queues it for the
+/// peer, waiting for room if the queue is full (a simulator never drops the radio's output).
+fn queue_for_peer(shared: &Shared, job: &FrameJob, mut burst: SensingBurst) {
+    let Some((memory, offset)) = &job.radiating_from else { return };
+    burst.bytes.resize(job.shape.burst_bytes(), 0);
+    memory.read_into(*offset, &mut burst.bytes);
+    let mut state = shared.lock();
+    while state.sensing_queue.len() >= SENSING_QUEUE_BURSTS && !state.shutdown {
+        state = shared.trigger.wait_timeout(state, IDLE_POLL).unwrap_or_else(|p| p.into_inner()).0;
+    }
+    state.sensing_queue.push_back(burst);
+    state.sensing_bursts_queued += 1;
+    state.comm_changed = true;
+    shared.notify(&mut state);
+}
+
+/// The communication thread: owns the peer; airs the communication stream symbol by symbol into
+/// it, hands it the radiated sensing bursts the board thread queues (before the stream's next
+/// symbol: they were aired first), and wakes for the peer's reorder deadline.
+fn run_comm(shared: Arc<Shared>, mut peer: Option<Peer>) {
+    let mut chunk = CommChunk::default();
+    // Symbols received since the peer's output was last flushed.
+    let mut unflushed = false;
+    let mut state = shared.lock();
+    while !state.shutdown {
+        let now = Instant::now();
+        state.service_watchdog(now);
+        if let Some(peer) = peer.as_mut() {
+            if let Some(burst) = state.sensing_queue.pop_front() {
+                // The stream does not air while the peer takes the burst.
+                if std::mem::take(&mut state.core.comm_active) {
+                    // A frame start may be waiting for the stream to yield.
+                    state.trigger_changed = true;
+                }
+                // Room in the queue for a frame that waits.
+                state.trigger_changed = true;
+                shared.notify(&mut state);
+                drop(state);
+                peer.receive_sensing_burst(&burst);
+                let stats = peer.stats();
+                state = shared.lock();
+                state.sensing_pool.push(burst);
+                state.sensing_bursts_received += 1;
+                state.peer_stats = Some(stats);
+                shared.peer.notify_all();
+                continue;
+            }
+            if peer.reorder_deadline().is_some_and(|deadline| deadline <= now) {
+                drop(state);
+                peer.expire(now);
+                let stats = peer.stats();
+                state = shared.lock();
+                state.peer_stats = Some(stats);
+                continue;
+            }
+        }
+        let job = state.comm_plan();
+        shared.notify(&mut state);
+        let Some(job) = job else {
+            if std::mem::take(&mut unflushed) {
+                drop(state);
+                if let Some(peer) = peer.as_mut() {
+                    peer.flush();
+                }
+                state = shared.lock();
+                continue;
+            }
+            let timeout = peer
+                .as_ref()
+                .and_then(Peer::reorder_deadline)
+                .map_or(IDLE_POLL, |deadline| deadline.saturating_duration_since(now).min(IDLE_POLL));
+            state = shared.comm.wait_timeout(state, timeout).unwrap_or_else(|p| p.into_inner()).0;
+            continue;
+        };
+        drop(state);
+        if let Some(peer) = peer.as_mut() {
+            peer.receive_comm_symbol(job.link_key, &job.weights, chunk.symbol(&job), job.fft_size, job.cp_len);
+            unflushed = true;
+            if job.last {
+                // Before the completion shows: whoever sees it may read the file at once.
+                peer.flush();
+                unflushed = false;
+            }
+        }
+        state = shared.lock();
+        state.comm_aired(&job, peer.as_ref().map(Peer::stats));
+        shared.notify(&mut state);
+    }
+    state.core.comm_active = false;
+    state.trigger_changed = true;
+    shared.notify(&mut state);
+    // The bursts already radiated still reach the peer.
+    let remaining: Vec<SensingBurst> = state.sensing_queue.drain(..).collect();
+    drop(state);
+    if let Some(peer) = peer.as_mut() {
+        for burst in &remaining {
+            peer.receive_sensing_burst(burst);
+        }
+        peer.flush();
+    }
+}
+
+/// Owns the board's threads; dropping the last [`SimBoard`] drops this and stops them.
 struct BoardHandle {
     shared: Arc<Shared>,
-    thread: Option<JoinHandle<()>>,
+    threads: Vec<(&'static str, JoinHandle<()>)>,
 }
 
 impl Drop for BoardHandle {
     fn drop(&mut self) {
         self.shared.lock().shutdown = true;
         self.shared.trigger.notify_all();
-        if let Some(thread) = self.thread.take() {
+        self.shared.comm.notify_all();
+        for (name, thread) in self.threads.drain(..) {
             if thread.join().is_err() {
-                tracing::error!("the simulated board thread panicked");
+                tracing::error!("the simulated {name} thread panicked");
             }
         }
     }
@@ -858,11 +1311,16 @@ impl SimBoard {
             )
             .into());
         }
+        let peer = match &config.peer {
+            Some(peer) => Some(Peer::new(peer.clone(), &config.numerology, &config.rf, &config.geometry)?),
+            None => None,
+        };
         let now = Instant::now();
         let state = BoardState {
             core: CoreRegisters::new(&config.numerology),
             mm2s: DmaChannel::new(),
             s2mm: DmaChannel::new(),
+            comm_dma: DmaChannel::new(),
             regions: DmaAddressSpace::new(),
             chip: SiversChip::new(
                 config.chip_id,
@@ -881,18 +1339,31 @@ impl SimBoard {
             recent_frames: std::collections::VecDeque::with_capacity(GROUND_TRUTH_FRAMES),
             generations_at_last_start: (0, 0),
             pending_faults: std::collections::VecDeque::new(),
+            pending_comm_faults: std::collections::VecDeque::new(),
+            frame_request: false,
+            comm_beam_error_for: None,
+            comm_symbols_total: 0,
+            peer_stats: peer.as_ref().map(Peer::stats),
+            sensing_queue: std::collections::VecDeque::with_capacity(SENSING_QUEUE_BURSTS),
+            sensing_pool: Vec::new(),
+            sensing_bursts_queued: 0,
+            sensing_bursts_received: 0,
             shutdown: false,
             irq_changed: false,
             trigger_changed: false,
+            comm_changed: false,
         };
         let shared = Arc::new(Shared {
             state: Mutex::new(state),
             trigger: Condvar::new(),
+            comm: Condvar::new(),
             interrupt: Condvar::new(),
+            peer: Condvar::new(),
             constants: BoardConstants {
                 core_id: config.core_id,
                 core_version: config.core_version,
                 pacing: config.pacing,
+                peer_listens: peer.is_some(),
             },
         });
         let mut synthesizer = FrameSynthesizer::new(
@@ -902,11 +1373,16 @@ impl SimBoard {
             config.numerology.sample_rate_hz,
         );
         synthesizer.precompute_phase_noise(config.numerology.frame_samples());
+        let mut handle = BoardHandle { shared: Arc::clone(&shared), threads: Vec::new() };
         let thread_shared = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("hwsim-board".into())
             .spawn(move || run_board(thread_shared, synthesizer))?;
-        Ok(SimBoard { handle: Arc::new(BoardHandle { shared, thread: Some(thread) }) })
+        handle.threads.push(("board", thread));
+        // On an error here, dropping `handle` stops the board thread.
+        let thread = std::thread::Builder::new().name("hwsim-comm".into()).spawn(move || run_comm(shared, peer))?;
+        handle.threads.push(("communication", thread));
+        Ok(SimBoard { handle: Arc::new(handle) })
     }
 
     fn shared(&self) -> &Shared {
@@ -921,6 +1397,7 @@ impl SimBoard {
         self.shared().with_state(|state, now| match device {
             Device::Core => state.read_core(offset, now, constants),
             Device::Dma => state.read_dma(offset),
+            Device::CommDma => state.read_comm_dma(offset),
         })
     }
 
@@ -930,6 +1407,7 @@ impl SimBoard {
         self.shared().with_state(|state, now| match device {
             Device::Core => state.write_core(offset, value, now),
             Device::Dma => state.write_dma(offset, value),
+            Device::CommDma => state.write_comm_dma(offset, value),
         })
     }
 
@@ -977,17 +1455,55 @@ impl SimBoard {
         let mut state = self.shared().lock();
         let board_time_s = state.clock.ns(state.clock.ticks(Instant::now())) as f64 * 1e-9;
         state.chip.transfer(board_time_s, tx, rx);
+        // A vector the stream waits for may have been programmed.
+        state.comm_changed = true;
+        self.shared().notify(&mut state);
     }
 
-    /// Injects `fault`: a frame fault hits the next frame that completes, a chip fault lasts.
+    /// Injects `fault`: a frame fault hits the next frame that completes, a communication fault
+    /// the next communication transfer started, a chip fault lasts.
     pub fn inject(&self, fault: Fault) {
         self.shared().with_state(|state, _| {
             if fault.is_frame_fault() {
                 state.pending_faults.push_back(fault);
+            } else if fault.is_comm_fault() {
+                state.pending_comm_faults.push_back(fault);
             } else {
                 state.chip.corrupt_awv_readback = true;
             }
         });
+    }
+
+    /// Communication symbols aired since the board was created (COMM_SYMBOLS, but not cleared
+    /// by SOFT_RESET).
+    pub fn comm_symbols_aired(&self) -> u64 {
+        self.shared().lock().comm_symbols_total
+    }
+
+    /// What the remote peer received so far, if one listens ([`SimConfig::peer`]); up to date
+    /// with every aired communication symbol (so with every transfer completion) and every
+    /// sensing burst the peer has received (it receives them asynchronously: see
+    /// [`SimBoard::peer_sync`]).
+    pub fn peer_stats(&self) -> Option<PeerStats> {
+        self.shared().lock().peer_stats
+    }
+
+    /// Waits until the peer has received every sensing burst radiated so far (FRAME_DONE does
+    /// not wait for it), its statistics and output file up to date with them; false if that
+    /// takes longer than `timeout`. True at once when no peer listens.
+    pub fn peer_sync(&self, timeout: Duration) -> bool {
+        let shared = self.shared();
+        let deadline = Instant::now() + timeout;
+        let mut state = shared.lock();
+        let target = state.sensing_bursts_queued;
+        while state.sensing_bursts_received < target {
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            state = shared.peer.wait_timeout(state, deadline - now).unwrap_or_else(|p| p.into_inner()).0;
+        }
+        true
     }
 
     /// STATUS.RF_ON.
@@ -1073,7 +1589,7 @@ impl BoardState {
 fn check_offset(device: Device, offset: usize) {
     let size = match device {
         Device::Core => regs::MAP_SIZE,
-        Device::Dma => dma::MAP_SIZE,
+        Device::Dma | Device::CommDma => dma::MAP_SIZE,
     };
     assert!(
         offset.is_multiple_of(4) && offset < size,

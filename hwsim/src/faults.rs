@@ -5,7 +5,8 @@ use rascene_proto::regmap::dma;
 use serde::Deserialize;
 
 /// One injected fault. Frame faults hit the next frame that completes with both channels
-/// armed; chip faults last until the board is dropped.
+/// armed; communication faults hit the next communication transfer started (a LENGTH write
+/// of `rascene-comm-dma`) after the injection; chip faults last until the board is dropped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
 pub enum Fault {
@@ -23,6 +24,10 @@ pub enum Fault {
     MissedInterrupts { count: u32 },
     /// The Sivers chip shifts out beam-weight bytes with bit 0 flipped (a stuck MISO line).
     CorruptBeamReadback,
+    /// The next communication transfer airs `min(after_symbols, its symbols)` symbols, then
+    /// ends with this error: the comm DMA's MM2S channel halts (error bit, Err_Irq, Halted) and
+    /// the rest of the transfer is dropped.
+    CommDmaError { error: DmaError, after_symbols: u32 },
 }
 
 /// The three DMASR error bits of PG021.
@@ -48,8 +53,36 @@ impl DmaError {
 }
 
 impl Fault {
-    /// Whether the fault hits one frame (queued) rather than the chip (lasting).
+    /// Whether the fault hits one sensing frame (queued with the other frame faults).
     pub fn is_frame_fault(self) -> bool {
-        !matches!(self, Fault::CorruptBeamReadback)
+        !matches!(self, Fault::CorruptBeamReadback | Fault::CommDmaError { .. })
+    }
+
+    /// Whether the fault hits one communication transfer (queued apart from the frame faults).
+    pub fn is_comm_fault(self) -> bool {
+        matches!(self, Fault::CommDmaError { .. })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Deserialize)]
+    struct Line {
+        fault: Fault,
+    }
+
+    #[test]
+    fn faults_parse_as_the_control_socket_sends_them_and_are_classified() {
+        let line: Line =
+            toml::from_str(r#"fault = { kind = "comm_dma_error", error = "slave", after_symbols = 3 }"#).unwrap();
+        assert_eq!(line.fault, Fault::CommDmaError { error: DmaError::Slave, after_symbols: 3 });
+        assert!(line.fault.is_comm_fault() && !line.fault.is_frame_fault());
+        let line: Line = toml::from_str(r#"fault = { kind = "rx_dma_error", error = "decode" }"#).unwrap();
+        assert!(line.fault.is_frame_fault() && !line.fault.is_comm_fault());
+        assert!(!Fault::CorruptBeamReadback.is_frame_fault() && !Fault::CorruptBeamReadback.is_comm_fault());
+        let missing = toml::from_str::<Line>(r#"fault = { kind = "comm_dma_error", error = "slave" }"#);
+        assert!(missing.unwrap_err().to_string().contains("after_symbols"));
     }
 }

@@ -15,7 +15,11 @@
 //! - [`propagation`]: the paths a scene offers (scatterers, surfaces, ghosts, clutter, occlusion);
 //! - [`channel`]: the frequency response of every element pair for a scene;
 //! - [`motion`], [`ground_truth`]: sensor trajectories, per-frame pose and depth-map ground truth;
-//! - [`board`]: the in-process simulated board ([`SimBoard`]).
+//! - [`board`]: the in-process simulated board ([`SimBoard`]), with the communication stream of
+//!   register map 1.1;
+//! - [`peer`]: the remote receiver of the payload, on the communication stream and in the
+//!   sensing bursts (free-space link per beam, proto's reference payload receiver per lane, the
+//!   per-stream reorder stage, packet records, [`PeerStats`]);
 //! - [`serve`]: the board in its own process behind emulated UIO, u-dma-buf and spidev (`hwsim serve`).
 //!
 //! It depends on `rascene-proto` only. Everything is deterministic for a given seed.
@@ -28,6 +32,7 @@ pub mod ground_truth;
 pub mod impairments;
 pub mod materials;
 pub mod motion;
+pub mod peer;
 pub mod phase_noise;
 pub mod propagation;
 pub mod rf;
@@ -44,5 +49,6 @@ pub use ground_truth::{DepthMap, FieldOfView, GroundTruth};
 pub use impairments::{ImpairmentPreset, Impairments};
 pub use materials::Material;
 pub use motion::{Pose, Trajectory};
+pub use peer::{PeerConfig, PeerStats};
 pub use rf::RfParams;
 pub use scene::{Plane, PointTarget, Scene, SceneError};

@@ -532,7 +532,7 @@ fn word(bytes: &[u8], index: usize) -> u32 {
 fn map_size(device: Device) -> usize {
     match device {
         Device::Core => core::MAP_SIZE,
-        Device::Dma => dma::MAP_SIZE,
+        Device::Dma | Device::CommDma => dma::MAP_SIZE,
     }
 }
 

@@ -26,6 +26,13 @@ pub(crate) enum AwvTable {
 }
 
 impl AwvTable {
+    fn slot(self) -> usize {
+        match self {
+            AwvTable::Tx => 0,
+            AwvTable::Rx => 1,
+        }
+    }
+
     fn base(self) -> u16 {
         match self {
             AwvTable::Tx => sivers::TX_AWV_TABLE,
@@ -66,6 +73,9 @@ pub(crate) struct SiversChip {
     /// with unprogrammed tables; a sequencer entry naming an unprogrammed vector is a
     /// SEQUENCER error of the core ("a beam index the Sivers tables do not hold").
     programmed: [[bool; sivers::AWV_VECTORS]; 2],
+    /// Bumped by every write into each table (Tx, Rx): whoever caches decoded weights (the
+    /// communication link) knows when to decode them again.
+    table_generation: [u64; 2],
     /// Injected fault: beam-weight bytes shift out with bit 0 flipped.
     pub(crate) corrupt_awv_readback: bool,
 }
@@ -80,6 +90,7 @@ impl SiversChip {
             thermal,
             decoding,
             programmed: [[false; sivers::AWV_VECTORS]; 2],
+            table_generation: [0; 2],
             corrupt_awv_readback: false,
         };
         chip.sample_temperature(0.0);
@@ -153,16 +164,18 @@ impl SiversChip {
             let base = table.base() as usize;
             if (base..base + sivers::AWV_VECTORS * sivers::AWV_VECTOR_BYTES).contains(&address) {
                 self.programmed[slot][(address - base) / sivers::AWV_VECTOR_BYTES] = true;
+                self.table_generation[slot] += 1;
             }
         }
     }
 
     pub(crate) fn is_programmed(&self, table: AwvTable, vector: usize) -> bool {
-        let slot = match table {
-            AwvTable::Tx => 0,
-            AwvTable::Rx => 1,
-        };
-        self.programmed[slot].get(vector).copied().unwrap_or(false)
+        self.programmed[table.slot()].get(vector).copied().unwrap_or(false)
+    }
+
+    /// Counts the writes into `table` since power-up: unchanged means its weights are too.
+    pub(crate) fn table_generation(&self, table: AwvTable) -> u64 {
+        self.table_generation[table.slot()]
     }
 
     /// The decoded weights of vector `vector` of `table`.
@@ -272,6 +285,7 @@ mod tests {
         assert_eq!(read(&mut chip, at, 2), word);
         assert!(chip.is_programmed(AwvTable::Rx, 5));
         assert!(!chip.is_programmed(AwvTable::Tx, 5));
+        assert_eq!((chip.table_generation(AwvTable::Tx), chip.table_generation(AwvTable::Rx)), (0, 2));
         assert_eq!(chip.weights(AwvTable::Rx, 5)[3], w);
         // Untouched elements read as code 0, which is -1 - 1j.
         assert_eq!(chip.weights(AwvTable::Rx, 5)[2], Complex32::new(-1.0, -1.0));

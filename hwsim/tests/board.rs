@@ -127,24 +127,7 @@ fn small_frame_rig() -> (Rig, usize) {
 }
 
 fn run_small_frame(rig: &Rig, burst: usize) {
-    rig.arm_channel(
-        dma::MM2S_DMACR,
-        dma::MM2S_DMASR,
-        dma::MM2S_SA,
-        dma::MM2S_SA_MSB,
-        dma::MM2S_LENGTH,
-        rig.tx.phys_addr(),
-        burst,
-    );
-    rig.arm_channel(
-        dma::S2MM_DMACR,
-        dma::S2MM_DMASR,
-        dma::S2MM_DA,
-        dma::S2MM_DA_MSB,
-        dma::S2MM_LENGTH,
-        rig.rx.phys_addr(),
-        burst,
-    );
+    rig.arm_both(burst, burst);
     rig.wait_frame();
 }
 

@@ -12,9 +12,10 @@
 //! bytes, restarted for every symbol from the state [`fill_seed`]`(symbol_in_frame)`, then
 //! QPSK-mapped as above.
 //!
-//! Tx level: the daemon scales each OFDM symbol so that its samples have the RMS
-//! [`TX_RATED_RMS_CODE`] (in int16 DAC codes, I and Q together); at that RMS each enabled Tx
-//! element radiates its rated power. This leaves 12 dB of headroom for the OFDM peaks.
+//! Tx level: the transmitter scales every OFDM symbol by [`tx_codes_per_unit`], so that a
+//! symbol of unit average subcarrier power has the RMS [`TX_RATED_RMS_CODE`] (in int16 DAC
+//! codes, I and Q together); at that RMS each enabled Tx element radiates its rated power. This
+//! leaves 12 dB of headroom for the OFDM peaks. [`OfdmModulator`] is that stage.
 
 use crate::Complex32;
 
@@ -76,9 +77,117 @@ pub fn qpsk_demap(symbols: &[Complex32], out: &mut [u8]) {
     }
 }
 
+/// DAC codes per unit of X(k): every OFDM symbol, sensing or payload, is scaled by
+/// `TX_RATED_RMS_CODE / sqrt(V)`, so a symbol of unit average subcarrier power (QPSK, the fill
+/// pattern, payload on average) has the rated RMS. A fixed scale, not a per-symbol one: 16-QAM
+/// symbols vary in energy as their data does, as on any radio.
+pub fn tx_codes_per_unit(valid_subcarriers: usize) -> f32 {
+    TX_RATED_RMS_CODE / (valid_subcarriers as f32).sqrt()
+}
+
+/// The OFDM stage of the transmitter: X(k) on the valid subcarriers (ascending frequency) to one
+/// symbol of int16 I/Q little-endian DAC samples: unnormalised IFFT, times
+/// [`tx_codes_per_unit`], rounded and clamped to int16, cyclic prefix first (the body's last
+/// `cyclic_prefix` samples). Allocates nothing per symbol.
+pub struct OfdmModulator {
+    bins: Vec<usize>,
+    fft_size: usize,
+    cyclic_prefix: usize,
+    scale: f32,
+    inverse: std::sync::Arc<dyn rustfft::Fft<f32>>,
+    forward: std::sync::Arc<dyn rustfft::Fft<f32>>,
+    time: Vec<Complex32>,
+    scratch: Vec<Complex32>,
+}
+
+impl OfdmModulator {
+    pub fn new(numerology: &crate::numerology::OfdmNumerology) -> Self {
+        let n = numerology.fft_size;
+        let mut planner = rustfft::FftPlanner::<f32>::new();
+        let (inverse, forward) = (planner.plan_fft_inverse(n), planner.plan_fft_forward(n));
+        let scratch_len = inverse.get_inplace_scratch_len().max(forward.get_inplace_scratch_len());
+        OfdmModulator {
+            bins: numerology.valid_bins(),
+            fft_size: n,
+            cyclic_prefix: numerology.cyclic_prefix,
+            scale: tx_codes_per_unit(numerology.valid_subcarriers),
+            inverse,
+            forward,
+            time: vec![Complex32::new(0.0, 0.0); n],
+            scratch: vec![Complex32::new(0.0, 0.0); scratch_len],
+        }
+    }
+
+    /// Bytes of one modulated symbol, cyclic prefix included.
+    pub fn symbol_bytes(&self) -> usize {
+        (self.fft_size + self.cyclic_prefix) * crate::regmap::dma::BYTES_PER_SAMPLE
+    }
+
+    /// Modulates `x` (one value per valid subcarrier) into `out` ([`Self::symbol_bytes`] bytes).
+    pub fn modulate(&mut self, x: &[Complex32], out: &mut [u8]) {
+        assert_eq!(x.len(), self.bins.len(), "one X per valid subcarrier");
+        assert_eq!(out.len(), self.symbol_bytes(), "one symbol of samples");
+        self.time.fill(Complex32::new(0.0, 0.0));
+        for (&bin, &value) in self.bins.iter().zip(x) {
+            self.time[bin] = value;
+        }
+        self.inverse.process_with_scratch(&mut self.time, &mut self.scratch);
+        let scale = self.scale;
+        let code = |v: f32| (v * scale).round().clamp(i16::MIN as f32, i16::MAX as f32);
+        for sample in self.time.iter_mut() {
+            *sample = Complex32::new(code(sample.re), code(sample.im));
+        }
+        let n = self.fft_size;
+        let samples = self.time[n - self.cyclic_prefix..].iter().chain(self.time.iter());
+        for (sample, bytes) in samples.zip(out.chunks_exact_mut(crate::regmap::dma::BYTES_PER_SAMPLE)) {
+            bytes[..2].copy_from_slice(&(sample.re as i16).to_le_bytes());
+            bytes[2..].copy_from_slice(&(sample.im as i16).to_le_bytes());
+        }
+    }
+
+    /// [`Self::modulate`], and the X(k) the int16 samples actually carry (their spectrum over
+    /// N times the scale): what a receiver dividing by X must divide by, since rounding to
+    /// int16 leaves an error 86 dB down that is the same in every frame.
+    pub fn modulate_exact(&mut self, x: &[Complex32], out: &mut [u8], sent: &mut [Complex32]) {
+        assert_eq!(sent.len(), self.bins.len(), "one sent X per valid subcarrier");
+        self.modulate(x, out);
+        // `time` holds the rounded body.
+        self.forward.process_with_scratch(&mut self.time, &mut self.scratch);
+        let to_unit = 1.0 / (self.fft_size as f32 * self.scale);
+        for (s, &bin) in sent.iter_mut().zip(&self.bins) {
+            *s = self.time[bin] * to_unit;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ofdm_symbols_have_the_rated_rms_a_cyclic_prefix_and_the_exact_sent_x() {
+        let numerology = crate::numerology::OfdmNumerology::default();
+        let mut modulator = OfdmModulator::new(&numerology);
+        let (n, cp, v) = (numerology.fft_size, numerology.cyclic_prefix, numerology.valid_subcarriers);
+        assert_eq!(modulator.symbol_bytes(), (n + cp) * 4);
+        let mut bytes = vec![0u8; v / 4];
+        fill_pattern_bytes(5, &mut bytes);
+        let mut x = vec![Complex32::new(0.0, 0.0); v];
+        qpsk_map(&bytes, &mut x);
+        let mut out = vec![0u8; modulator.symbol_bytes()];
+        let mut sent = vec![Complex32::new(0.0, 0.0); v];
+        modulator.modulate_exact(&x, &mut out, &mut sent);
+        let iq: Vec<(i16, i16)> =
+            out.chunks_exact(4).map(|b| (i16::from_le_bytes([b[0], b[1]]), i16::from_le_bytes([b[2], b[3]]))).collect();
+        assert_eq!(&iq[..cp], &iq[n..], "the prefix repeats the body's tail");
+        let power: f64 = iq[cp..].iter().map(|&(i, q)| (i as f64).powi(2) + (q as f64).powi(2)).sum::<f64>() / n as f64;
+        let rms = power.sqrt() as f32;
+        assert!((rms / TX_RATED_RMS_CODE - 1.0).abs() < 1e-3, "RMS {rms} codes, rated {TX_RATED_RMS_CODE}");
+        // The sent X is within int16 rounding (86 dB down) of the mapped X, and not equal to it.
+        let error: f32 = x.iter().zip(&sent).map(|(a, b)| (a - b).norm_sqr()).sum::<f32>() / v as f32;
+        let error_db = 10.0 * error.log10();
+        assert!((-95.0..-75.0).contains(&error_db), "rounding error {error_db:.1} dB");
+    }
 
     #[test]
     fn qpsk_round_trips_and_is_unit_modulus() {

@@ -19,6 +19,9 @@ pub const FLAG_ADC_CLIPPED: u64 = 1 << 2;
 pub const FLAG_INCOMPLETE: u64 = 1 << 3;
 /// Header bit 4: the frame comes from the simulated board.
 pub const FLAG_SIMULATED: u64 = 1 << 4;
+/// Header bit 5: the frame's sensing symbols carried payload (`[payload] sensing_symbols`); the
+/// CIRs divided by exactly the X(k) they sent.
+pub const FLAG_PAYLOAD: u64 = 1 << 5;
 
 /// Service name suffixes; the full name is `<prefix>/<suffix>`.
 pub const RADIO_FRAME_SERVICE: &str = "radio_frame";

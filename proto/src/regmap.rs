@@ -11,7 +11,10 @@ pub mod core {
     /// Version of the register map this software speaks: major in bits 31:16, minor in 15:0.
     /// A bitstream with another major version is refused; a newer minor is accepted.
     pub const VERSION_MAJOR: u16 = 1;
-    pub const VERSION_MINOR: u16 = 0;
+    pub const VERSION_MINOR: u16 = 1;
+    /// The first minor version with the communication stream (COMM_* registers and the
+    /// `rascene-comm-dma` channel); a 1.0 bitstream senses but carries no payload.
+    pub const VERSION_MINOR_COMM: u16 = 1;
     pub const VERSION_VALUE: u32 = ((VERSION_MAJOR as u32) << 16) | VERSION_MINOR as u32;
 
     pub const MAP_SIZE: usize = 0x4000;
@@ -37,6 +40,11 @@ pub mod core {
     pub const BOARD_TIME_HI: usize = 0x054;
     pub const ADC_CLIP_COUNT: usize = 0x058;
     pub const FRAMES_DROPPED: usize = 0x05C;
+    /// Communication stream (version 1.1): enable, beam, and the symbols aired.
+    pub const COMM_CONTROL: usize = 0x060;
+    pub const COMM_BEAM: usize = 0x064;
+    pub const COMM_SYMBOLS_LO: usize = 0x068;
+    pub const COMM_SYMBOLS_HI: usize = 0x06C;
     /// Beam sequencer table: [`SEQUENCER_TABLE_ENTRIES`] entries of two words each.
     pub const SEQUENCER_TABLE: usize = 0x1000;
     pub const SEQUENCER_TABLE_ENTRIES: usize = 1024;
@@ -47,12 +55,27 @@ pub mod core {
     pub const CONTROL_RF_ENABLE: u32 = 1 << 1;
     pub const CONTROL_SOFT_RESET: u32 = 1 << 2;
 
+    /// COMM_CONTROL bits.
+    pub const COMM_CONTROL_ENABLE: u32 = 1 << 0;
+
+    /// COMM_BEAM: the Tx beam index (bits 5:0) and Tx element enable mask (bits 31:16) of every
+    /// communication symbol.
+    pub const fn comm_beam_word(tx_beam: u8, tx_element_mask: u16) -> u32 {
+        (tx_beam as u32 & 0x3F) | ((tx_element_mask as u32) << 16)
+    }
+
+    /// (Tx beam index, Tx element mask) of a COMM_BEAM word.
+    pub const fn parse_comm_beam_word(word: u32) -> (u8, u16) {
+        ((word & 0x3F) as u8, (word >> 16) as u16)
+    }
+
     /// STATUS bits (read-only).
     pub const STATUS_RUNNING: u32 = 1 << 0;
     pub const STATUS_RF_ON: u32 = 1 << 1;
     pub const STATUS_FRAME_ACTIVE: u32 = 1 << 2;
     pub const STATUS_WATCHDOG_EXPIRED: u32 = 1 << 3;
     pub const STATUS_ADC_CLIPPED: u32 = 1 << 4;
+    pub const STATUS_COMM_ACTIVE: u32 = 1 << 5;
 
     /// ERROR bits (write 1 to clear).
     pub const ERROR_TX_UNDERRUN: u32 = 1 << 0;
@@ -60,6 +83,7 @@ pub mod core {
     pub const ERROR_WATCHDOG: u32 = 1 << 2;
     pub const ERROR_SEQUENCER: u32 = 1 << 3;
     pub const ERROR_CONFIG: u32 = 1 << 4;
+    pub const ERROR_COMM_BEAM: u32 = 1 << 5;
 
     /// IRQ_STATUS / IRQ_ENABLE bits (status: write 1 to clear).
     pub const IRQ_FRAME_DONE: u32 = 1 << 0;
@@ -109,6 +133,9 @@ pub mod core {
 
 /// Xilinx AXI DMA (PG021) in direct register mode (UIO device `rascene-dma`, map 0).
 /// MM2S carries Tx samples to the sensing core, S2MM carries Rx samples to memory.
+///
+/// The communication stream has its own MM2S-only AXI DMA (UIO device `rascene-comm-dma`,
+/// map 0, [`MAP_SIZE`] bytes) with the MM2S registers at the same offsets.
 pub mod dma {
     pub const MAP_SIZE: usize = 0x1000;
 
@@ -230,6 +257,10 @@ pub mod linux {
     pub const DMA_UIO_NAME: &str = "rascene-dma";
     pub const TX_BUFFER_NAME: &str = "rascene-tx";
     pub const RX_BUFFER_NAMES: [&str; 3] = ["rascene-rx0", "rascene-rx1", "rascene-rx2"];
+    /// The communication stream's MM2S-only DMA (register map 1.1).
+    pub const COMM_DMA_UIO_NAME: &str = "rascene-comm-dma";
+    /// Its two sample buffers: one is filled while the other is on air.
+    pub const COMM_BUFFER_NAMES: [&str; 2] = ["rascene-comm0", "rascene-comm1"];
 
     /// Register socket: a request is three little-endian u32 words (operation, offset, value);
     /// the answer is one word, the value read or 0 once a write has taken effect.

@@ -25,6 +25,7 @@ class FrameFlags(enum.IntFlag):
     ADC_CLIPPED = 1 << 2
     INCOMPLETE = 1 << 3
     SIMULATED = 1 << 4
+    PAYLOAD = 1 << 5
 
 
 # Plain module-level names for callers that test bits with `header.flags & SIMULATED`.
@@ -33,6 +34,7 @@ CALIBRATED = FrameFlags.CALIBRATED
 ADC_CLIPPED = FrameFlags.ADC_CLIPPED
 INCOMPLETE = FrameFlags.INCOMPLETE
 SIMULATED = FrameFlags.SIMULATED
+PAYLOAD = FrameFlags.PAYLOAD
 
 _KNOWN_FLAG_BITS = int(sum(FrameFlags))
 

@@ -54,5 +54,6 @@ def test_flag_bits() -> None:
         "ADC_CLIPPED",
         "INCOMPLETE",
         "SIMULATED",
+        "PAYLOAD",
     ]
-    assert [int(flag) for flag in FrameFlags] == [1 << bit for bit in range(5)]
+    assert [int(flag) for flag in FrameFlags] == [1 << bit for bit in range(6)]

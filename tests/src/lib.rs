@@ -83,6 +83,15 @@ impl FrameSubscriber {
         FrameSubscriber { subscriber, _node: node }
     }
 
+    /// Every frame waiting now, without waiting for more.
+    pub fn receive_available(&self) -> Vec<ReceivedFrame> {
+        let mut frames = Vec::new();
+        while let Some(sample) = self.subscriber.receive().expect("receive") {
+            frames.push(ReceivedFrame { header: *sample.user_header(), cells: sample.payload().to_vec() });
+        }
+        frames
+    }
+
     /// Receives `count` frames, polling up to `timeout` in all.
     pub fn receive(&self, count: usize, timeout: Duration) -> Vec<ReceivedFrame> {
         let deadline = Instant::now() + timeout;
@@ -191,5 +200,43 @@ impl ReceivedFrame {
         around(c.r, n_r).all(|r| {
             around(c.e, n_el).all(|e| around(c.a, n_az).all(|a| self.cells[self.header.index(r, e, a)] <= c.value))
         })
+    }
+}
+
+/// A tokio runtime driven by a thread of its own, for the daemon's I/O (the payload ingest)
+/// while the test thread does other things. Stops on drop.
+pub struct IoRuntime {
+    handle: tokio::runtime::Handle,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl IoRuntime {
+    pub fn start() -> IoRuntime {
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("tokio runtime");
+        let handle = runtime.handle().clone();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let thread = std::thread::Builder::new()
+            .name("test-io".into())
+            .spawn(move || {
+                let _ = runtime.block_on(stopped);
+            })
+            .expect("io thread");
+        IoRuntime { handle, stop: Some(stop), thread: Some(thread) }
+    }
+
+    pub fn handle(&self) -> &tokio::runtime::Handle {
+        &self.handle
+    }
+}
+
+impl Drop for IoRuntime {
+    fn drop(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
     }
 }

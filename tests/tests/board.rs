@@ -63,6 +63,7 @@ fn configure_writes_verified_beam_tables_and_rf_stays_off() {
             numerology: OfdmNumerology::default(),
             schedule: FrameSchedule::OneHot,
             watchdog_timeout: Duration::from_millis(500),
+            comm_beam: None,
         })
         .expect("configures");
     // Read Rx beam 5 back over SPI ourselves: one-hot on element 5.

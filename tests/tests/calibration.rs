@@ -40,6 +40,7 @@ fn burst(config: &DaemonConfig, scene: Scene) -> Vec<u8> {
             numerology: n.clone(),
             schedule: FrameSchedule::OneHot,
             watchdog_timeout: Duration::from_millis(500),
+            comm_beam: None,
         })
         .unwrap();
     SensingWaveform::fill_pattern(n).write_burst(n, board.tx_samples_mut());
@@ -204,7 +205,11 @@ fn calibration_restores_the_ideal_boards_target() {
 fn calibrate_command_writes_a_file_the_daemon_applies() {
     let scratch = ScratchDir::new("calibration-cli");
     let config_path = scratch.path().join("uncalibrated.toml");
-    std::fs::write(&config_path, "[sim]\nimpairments_preset = \"uncalibrated\"\npacing = \"fast\"\n").unwrap();
+    std::fs::write(
+        &config_path,
+        "[payload]\nenabled = false\n[sim]\nimpairments_preset = \"uncalibrated\"\npacing = \"fast\"\n",
+    )
+    .unwrap();
     let file = scratch.path().join("cal.bin");
     let scenes = Path::new(env!("CARGO_MANIFEST_DIR")).join("../hwsim/scenes");
     let run = |args: &[&str]| {

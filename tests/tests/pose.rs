@@ -60,7 +60,7 @@ fn frames_carry_the_pose_interpolated_at_their_hardware_timestamp() {
     std::fs::write(
         &config,
         format!(
-            "[pose]\nsource = \"service\"\nmax_gap_s = {}\nmax_wait_ms = 20\n\n[outputs.window]\nenabled = false\n",
+            "[payload]\nenabled = false\n\n[pose]\nsource = \"service\"\nmax_gap_s = {}\nmax_wait_ms = 20\n\n[outputs.window]\nenabled = false\n",
             MAX_GAP_MS as f64 / 1e3
         ),
     )

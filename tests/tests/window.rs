@@ -58,7 +58,7 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
     std::fs::write(
         &config,
         format!(
-            "[outputs.window]\nperiod_s = {}\nframes = {FRAMES}\n\n[outputs.points]\nenabled = false\n",
+            "[payload]\nenabled = false\n\n[outputs.window]\nperiod_s = {}\nframes = {FRAMES}\n\n[outputs.points]\nenabled = false\n",
             PERIOD_MS as f64 / 1e3
         ),
     )

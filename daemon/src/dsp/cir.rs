@@ -71,8 +71,14 @@ pub struct CirExtractor {
     valid_bins: Vec<usize>,
     /// Where valid subcarrier i goes in the zero-padded IFFT input.
     cir_bins: Vec<usize>,
-    /// Per symbol and valid subcarrier: window(k) / (V X(k)), so that H = Y * equaliser.
-    equaliser: Vec<Complex32>,
+    /// Per symbol and valid subcarrier: window(k) / (V X(k)), so that H = Y * equaliser, for
+    /// the fill pattern's X.
+    fill_equaliser: Vec<Complex32>,
+    /// The same without the 1 / X: what a frame carrying payload is divided by its own X with.
+    equaliser_factors: Vec<Complex32>,
+    /// The equaliser of the frame set by [`CirExtractor::set_sent`], when not the fill.
+    frame_equaliser: Vec<Complex32>,
+    use_frame_equaliser: bool,
     decoding: PairDecoding,
     /// Pair of each one-hot symbol (`usize::MAX` for coded symbols).
     symbol_pair: Vec<usize>,
@@ -110,6 +116,7 @@ impl CirExtractor {
         assert!(m.is_multiple_of(n), "the IFFT zero-pads the FFT");
         let correction = Correction::new(numerology, window, calibration);
         let mut equaliser = Vec::with_capacity(numerology.symbols_per_frame * valid);
+        let mut equaliser_factors = Vec::with_capacity(numerology.symbols_per_frame * valid);
         let one_pair_per_symbol = matches!(schedule.decoding(), Decoding::OnePairPerSymbol);
         for s in 0..numerology.symbols_per_frame {
             // One-hot symbols carry their pair's gain correction; coded ones get it after decoding.
@@ -118,6 +125,7 @@ impl CirExtractor {
             let gain = pair.map_or(Complex32::new(1.0, 0.0), |p| correction.pair_gain[p]);
             for (x, common) in waveform.symbol(s).iter().zip(&correction.per_subcarrier) {
                 equaliser.push(x.conj() / x.norm_sqr() * common * gain);
+                equaliser_factors.push(common * gain);
             }
         }
         let decoding = match schedule.decoding() {
@@ -193,7 +201,10 @@ impl CirExtractor {
             symbols: numerology.symbols_per_frame,
             valid_bins: numerology.valid_bins(),
             cir_bins: cir_bins(numerology, m),
-            equaliser,
+            frame_equaliser: vec![Complex32::new(0.0, 0.0); equaliser.len()],
+            fill_equaliser: equaliser,
+            equaliser_factors,
+            use_frame_equaliser: false,
             decoding,
             symbol_pair: (0..numerology.symbols_per_frame)
                 .map(|s| schedule.pair_of_symbol(s).map_or(usize::MAX, |(tx, rx)| tx * ELEMENTS_PER_ARRAY + rx))
@@ -209,6 +220,22 @@ impl CirExtractor {
             spectrum: vec![Complex32::new(0.0, 0.0); n],
             cir: vec![Complex32::new(0.0, 0.0); m],
             scratch: vec![Complex32::new(0.0, 0.0); scratch_len],
+        }
+    }
+
+    /// The X(k) the next frame sent (symbols x valid subcarriers, as
+    /// [`SensingWaveform::symbol`] orders them), or `None` for the fill pattern. A frame with
+    /// payload costs one complex division per subcarrier here.
+    pub fn set_sent(&mut self, sent: Option<&[Complex32]>) {
+        match sent {
+            None => self.use_frame_equaliser = false,
+            Some(x) => {
+                assert_eq!(x.len(), self.equaliser_factors.len(), "one X per symbol and valid subcarrier");
+                for ((e, f), x) in self.frame_equaliser.iter_mut().zip(&self.equaliser_factors).zip(x) {
+                    *e = f * x.conj() / x.norm_sqr();
+                }
+                self.use_frame_equaliser = true;
+            }
         }
     }
 
@@ -257,7 +284,8 @@ impl CirExtractor {
                 *x = Complex32::new(i16::from_le_bytes([b[0], b[1]]) as f32, i16::from_le_bytes([b[2], b[3]]) as f32);
             }
             self.fft.process_with_scratch(&mut self.spectrum, &mut self.scratch);
-            let eq = &self.equaliser[s * valid..(s + 1) * valid];
+            let equaliser = if self.use_frame_equaliser { &self.frame_equaliser } else { &self.fill_equaliser };
+            let eq = &equaliser[s * valid..(s + 1) * valid];
             match &mut self.decoding {
                 PairDecoding::OnePairPerSymbol { symbol_virtual, virtual_spectra, .. } => {
                     let sum = &mut virtual_spectra[symbol_virtual[s] * valid..][..valid];

@@ -9,10 +9,9 @@
 //! Tx->Rx leakage's copy (measured 81 dB below the leakage's peak cell) capped the coded gain
 //! at 3.7 dB instead of 12 at the default 40 dB isolation.
 
-use rascene_proto::modulation::{fill_pattern_bytes, qpsk_map, TX_RATED_RMS_CODE};
+use rascene_proto::modulation::{fill_pattern_bytes, qpsk_map, OfdmModulator};
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::Complex32;
-use rustfft::FftPlanner;
 
 /// X(k) on the valid subcarriers of every symbol of a sensing frame, and the burst.
 pub struct SensingWaveform {
@@ -38,40 +37,16 @@ impl SensingWaveform {
     }
 
     /// The burst of `mapped` (symbols_per_frame x valid_subcarriers) and what it sends.
-    fn from_mapped(numerology: &OfdmNumerology, mapped: &[Complex32]) -> Self {
-        let n = numerology.fft_size;
-        let cp = numerology.cyclic_prefix;
+    pub fn from_mapped(numerology: &OfdmNumerology, mapped: &[Complex32]) -> Self {
         let valid = numerology.valid_subcarriers;
-        let sample_bytes = rascene_proto::regmap::dma::BYTES_PER_SAMPLE;
-        let mut planner = FftPlanner::<f32>::new();
-        let (ifft, fft) = (planner.plan_fft_inverse(n), planner.plan_fft_forward(n));
-        let bins = numerology.valid_bins();
-        let mut burst = vec![0u8; numerology.frame_samples() * sample_bytes];
-        let mut sent = Vec::with_capacity(mapped.len());
-        let mut time = vec![Complex32::new(0.0, 0.0); n];
-        for (x, symbol_burst) in mapped.chunks_exact(valid).zip(burst.chunks_exact_mut((n + cp) * sample_bytes)) {
-            time.fill(Complex32::new(0.0, 0.0));
-            for (&bin, &value) in bins.iter().zip(x) {
-                time[bin] = value;
-            }
-            ifft.process(&mut time);
-            // Parseval for the unnormalised inverse: mean |x[n]|^2 = sum |X(k)|^2.
-            let energy: f32 = x.iter().map(|v| v.norm_sqr()).sum();
-            let scale = TX_RATED_RMS_CODE / energy.sqrt();
-            for sample in time.iter_mut() {
-                *sample = Complex32::new(
-                    (sample.re * scale).round().clamp(i16::MIN as f32, i16::MAX as f32),
-                    (sample.im * scale).round().clamp(i16::MIN as f32, i16::MAX as f32),
-                );
-            }
-            let samples = time[n - cp..].iter().chain(time.iter());
-            for (sample, bytes) in samples.zip(symbol_burst.chunks_exact_mut(sample_bytes)) {
-                bytes[..2].copy_from_slice(&(sample.re as i16).to_le_bytes());
-                bytes[2..].copy_from_slice(&(sample.im as i16).to_le_bytes());
-            }
-            fft.process(&mut time);
-            let to_mapped_scale = 1.0 / (n as f32 * scale);
-            sent.extend(bins.iter().map(|&bin| time[bin] * to_mapped_scale));
+        let mut modulator = OfdmModulator::new(numerology);
+        let symbol_bytes = modulator.symbol_bytes();
+        let mut burst = vec![0u8; numerology.frame_samples() * rascene_proto::regmap::dma::BYTES_PER_SAMPLE];
+        let mut sent = vec![Complex32::new(0.0, 0.0); mapped.len()];
+        for ((x, out), sent) in
+            mapped.chunks_exact(valid).zip(burst.chunks_exact_mut(symbol_bytes)).zip(sent.chunks_exact_mut(valid))
+        {
+            modulator.modulate_exact(x, out, sent);
         }
         SensingWaveform { valid, sent, burst }
     }
@@ -81,12 +56,16 @@ impl SensingWaveform {
         &self.sent[s * self.valid..(s + 1) * self.valid]
     }
 
+    /// Every symbol's sent X, symbol after symbol (what [`crate::pipeline::Pipeline::process_sent`] takes).
+    pub fn sent(&self) -> &[Complex32] {
+        &self.sent
+    }
+
     pub fn symbols(&self) -> usize {
         self.sent.len() / self.valid
     }
 
-    /// Writes the frame burst as int16 I/Q little-endian samples: per symbol the IFFT of the
-    /// mapped symbols, scaled to the rated RMS and rounded, with its cyclic prefix.
+    /// Writes the frame burst as int16 I/Q little-endian samples ([`OfdmModulator`] per symbol).
     pub fn write_burst(&self, numerology: &OfdmNumerology, out: &mut [u8]) {
         assert_eq!(
             out.len(),
@@ -101,6 +80,7 @@ impl SensingWaveform {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rascene_proto::modulation::TX_RATED_RMS_CODE;
     use rustfft::FftPlanner;
 
     #[test]

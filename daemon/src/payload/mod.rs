@@ -76,6 +76,7 @@
 pub mod counters;
 pub mod ingest;
 pub mod queue;
+pub mod tx;
 
 use rascene_proto::payload::MAX_PAYLOAD_BYTES;
 use std::net::SocketAddr;
@@ -88,6 +89,7 @@ use serde::{Deserialize, Serialize};
 pub use counters::{IngestCounters, IngestSnapshot};
 pub use ingest::{Ingest, IngestError};
 pub use queue::{AcceptedPacket, PayloadReceiver};
+pub use tx::{TxCounters, TxScheduler, TxSnapshot};
 
 /// The source id of packets that came in over UDP.
 pub const SOURCE_UDP: u64 = 0;
@@ -122,6 +124,24 @@ pub struct PayloadConfig {
     pub queue_packets: usize,
     /// Unix connections open at once; one more is refused (code 4) and closed.
     pub max_connections: usize,
+    /// Subcarrier modulation of the payload symbols: "qpsk" or "qam16" (proto/PAYLOAD.md).
+    pub modulation: rascene_proto::payload::Modulation,
+    /// The stream id every packet carries (its header's `stream_id`).
+    pub stream_id: u16,
+    /// Direction of the communication beam toward the peer, degrees (sensor frame: azimuth
+    /// toward +x, elevation toward +z), each -60 to 60.
+    pub beam_azimuth_deg: f64,
+    pub beam_elevation_deg: f64,
+    /// Symbols per communication DMA transfer; one is modulated while the other is on air.
+    /// 43 to 4096, and at most what a communication buffer holds.
+    pub symbols_per_transfer: usize,
+    /// Payload rides the sensing symbols too (one-hot schedule only). Each one-hot symbol is
+    /// radiated by one element at 1/16 of the power: 24 dB below the steered communication beam
+    /// at the peer (12 dB of array gain, 12 of power), so only a peer within reach of a single
+    /// element (about 20 dB per subcarrier for QPSK) decodes them; the daemon cannot know, and a
+    /// packet the peer cannot decode is lost. Off by default. A coded schedule's beams cancel
+    /// toward a peer, so it always keeps the fill pattern.
+    pub sensing_symbols: bool,
 }
 
 impl Default for PayloadConfig {
@@ -135,6 +155,12 @@ impl Default for PayloadConfig {
             max_packet_bytes: 8192,
             queue_packets: 256,
             max_connections: 16,
+            modulation: rascene_proto::payload::Modulation::Qpsk,
+            stream_id: 1,
+            beam_azimuth_deg: 0.0,
+            beam_elevation_deg: 0.0,
+            symbols_per_transfer: 256,
+            sensing_symbols: false,
         }
     }
 }
@@ -188,7 +214,31 @@ impl PayloadConfig {
         check_range("payload.max_packet_bytes", self.max_packet_bytes, 1, MAX_PAYLOAD_BYTES, "bytes")?;
         check_range("payload.queue_packets", self.queue_packets, 1, 65_536, "packets")?;
         check_range("payload.max_connections", self.max_connections, 1, 1024, "")?;
+        check_range("payload.beam_azimuth_deg", self.beam_azimuth_deg, -60.0, 60.0, "degrees")?;
+        check_range("payload.beam_elevation_deg", self.beam_elevation_deg, -60.0, 60.0, "degrees")?;
+        // 43 symbols hold the largest packet at QPSK (9028 bytes at 211 bytes per symbol).
+        check_range("payload.symbols_per_transfer", self.symbols_per_transfer, 43, 4096, "symbols")?;
         Ok(())
+    }
+
+    /// The Tx weights of the communication beam: unit-magnitude phases that add the elements'
+    /// far fields in phase toward the beam direction, w_e = exp(-j 2 pi p_e . u / lambda)
+    /// (a path shorter by p_e . u arrives advanced by that phase).
+    pub fn beam_weights(
+        &self,
+        geometry: &rascene_proto::geometry::ArrayGeometry,
+        wavelength_m: f64,
+    ) -> rascene_proto::schedule::BeamWeights {
+        let u = rascene_proto::geometry::direction(
+            self.beam_azimuth_deg.to_radians(),
+            self.beam_elevation_deg.to_radians(),
+        );
+        let mut weights = [rascene_proto::Complex32::new(0.0, 0.0); rascene_proto::geometry::ELEMENTS_PER_ARRAY];
+        for (w, p) in weights.iter_mut().zip(&geometry.tx_elements_m) {
+            let phase = -2.0 * std::f64::consts::PI * (p[0] * u[0] + p[1] * u[1] + p[2] * u[2]) / wavelength_m;
+            *w = rascene_proto::Complex32::new(phase.cos() as f32, phase.sin() as f32);
+        }
+        weights
     }
 }
 

@@ -29,6 +29,7 @@ use thiserror::Error;
 use tracing::info;
 
 use crate::backend::{BoardParts, DmaBuffer, SpiBus};
+use crate::comm::CommParts;
 
 pub use self::socket_registers::{
     open_uio_registers, SocketRegisters, BROKEN_CONNECTION_READ, SOCKET_REGISTER_ANSWER_TIMEOUT, SOCKET_REGISTER_READ,
@@ -87,6 +88,11 @@ pub struct LinuxBackendConfig {
     pub spi_speed_hz: u32,
     /// The longest transfer spidev accepts: its `bufsiz` module parameter. Default 4096.
     pub spi_max_transfer_bytes: usize,
+    /// The UIO name of the communication stream's MM2S-only DMA (register map 1.1). Default
+    /// `rascene-comm-dma`; a device tree without it runs without the payload stream.
+    pub comm_dma_uio_name: String,
+    /// The two u-dma-bufs of the communication stream. Default `rascene-comm0`, `rascene-comm1`.
+    pub comm_buffers: Vec<String>,
 }
 
 impl Default for LinuxBackendConfig {
@@ -104,6 +110,8 @@ impl Default for LinuxBackendConfig {
             spi_mode: 0,
             spi_speed_hz: 10_000_000,
             spi_max_transfer_bytes: 4096,
+            comm_dma_uio_name: linux_names::COMM_DMA_UIO_NAME.to_string(),
+            comm_buffers: linux_names::COMM_BUFFER_NAMES.iter().map(|n| n.to_string()).collect(),
         }
     }
 }
@@ -127,6 +135,16 @@ impl LinuxBackendConfig {
             ));
         }
         check_buffer_name("tx_buffer", &self.tx_buffer)?;
+        if self.comm_buffers.len() != 2 {
+            return Err(invalid(
+                "comm_buffers",
+                format!("{} names", self.comm_buffers.len()),
+                "exactly 2 u-dma-buf names",
+            ));
+        }
+        for name in &self.comm_buffers {
+            check_buffer_name("comm_buffers", name)?;
+        }
         if !RX_BUFFER_COUNT_RANGE.contains(&self.rx_buffers.len()) {
             return Err(invalid(
                 "rx_buffers",
@@ -317,6 +335,26 @@ pub fn open_linux_board_parts(
     };
     let rx = rx_buffers.into_iter().map(|buffer| Box::new(buffer) as Box<dyn DmaBuffer>).collect();
     Ok((parts, rx))
+}
+
+/// The communication stream's parts (register map 1.1), or `None` when the device tree has
+/// no `comm_dma_uio_name` device (a 1.0 bitstream). Its buffers must exist once the DMA does.
+pub fn open_linux_comm_parts(config: &LinuxBackendConfig) -> Result<Option<CommParts>, LinuxBackendError> {
+    config.validate()?;
+    let comm_device = match find_uio_device(&config.sysfs_uio_root, &config.dev_root, &config.comm_dma_uio_name) {
+        Ok(device) => device,
+        Err(LinuxBackendError::UioNotFound { .. }) => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let core_device = find_uio_device(&config.sysfs_uio_root, &config.dev_root, &config.core_uio_name)?;
+    let core = open_uio_registers(&core_device, REGISTER_MAP_INDEX, core::MAP_SIZE)?;
+    let dma = open_uio_registers(&comm_device, REGISTER_MAP_INDEX, dma::MAP_SIZE)?;
+    let open =
+        |name: &String| UdmaBuffer::open(name, &config.sysfs_udmabuf_roots, &config.dev_root, DmaDirection::ToDevice);
+    let (first, second) = (open(&config.comm_buffers[0])?, open(&config.comm_buffers[1])?);
+    check_no_overlap([&first, &second].into_iter())?;
+    info!(comm_dma = %comm_device.node.display(), buffers = ?config.comm_buffers, "communication stream backends opened");
+    Ok(Some(CommParts { core, dma, buffers: [Box::new(first), Box::new(second)] }))
 }
 
 fn is_socket(path: &Path) -> bool {

@@ -3,9 +3,10 @@
 
 #![allow(dead_code)] // each test binary uses its own subset
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use rascene_hwsim::{Device, DmaRegion, Pacing, Scene, SimBoard, SimConfig};
+use rascene_proto::geometry::ELEMENTS_PER_ARRAY;
 use rascene_proto::modulation::{fill_pattern_bytes, qpsk_map, TX_RATED_RMS_CODE};
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::regmap::{core, dma, sivers};
@@ -73,6 +74,11 @@ impl Rig {
 
     /// The PG021 start sequence of both channels over the whole Tx and Rx regions.
     pub fn arm(&self) {
+        self.arm_both(self.tx.len(), self.rx.len());
+    }
+
+    /// The PG021 start sequence of both channels over the first `tx_len` and `rx_len` bytes.
+    pub fn arm_both(&self, tx_len: usize, rx_len: usize) {
         self.arm_channel(
             dma::MM2S_DMACR,
             dma::MM2S_DMASR,
@@ -80,7 +86,7 @@ impl Rig {
             dma::MM2S_SA_MSB,
             dma::MM2S_LENGTH,
             self.tx.phys_addr(),
-            self.tx.len(),
+            tx_len,
         );
         self.arm_channel(
             dma::S2MM_DMACR,
@@ -89,7 +95,7 @@ impl Rig {
             dma::S2MM_DA_MSB,
             dma::S2MM_LENGTH,
             self.rx.phys_addr(),
-            self.rx.len(),
+            rx_len,
         );
     }
 
@@ -176,4 +182,79 @@ pub fn fill_pattern_burst(n: &OfdmNumerology) -> Vec<u8> {
         }
     }
     bytes
+}
+
+// ---------------------------------------------------------------------------------------------
+// The communication stream and the peer
+
+/// A comm DMA register read.
+pub fn comm(board: &SimBoard, offset: usize) -> u32 {
+    board.read32(Device::CommDma, offset)
+}
+
+pub fn set_comm(board: &SimBoard, offset: usize, value: u32) {
+    board.write32(Device::CommDma, offset, value)
+}
+
+/// The PG021 start sequence on the comm DMA's MM2S channel.
+pub fn arm_comm(board: &SimBoard, phys: u64, len: usize) {
+    set_comm(board, dma::MM2S_DMASR, dma::DMASR_IRQS);
+    set_comm(board, dma::MM2S_DMACR, dma::DMACR_RUN);
+    set_comm(board, dma::MM2S_SA, phys as u32);
+    set_comm(board, dma::MM2S_SA_MSB, (phys >> 32) as u32);
+    set_comm(board, dma::MM2S_LENGTH, len as u32);
+}
+
+/// Polls MM2S_DMASR until the transfer completes or fails (kicking the watchdog); its value.
+pub fn wait_comm(board: &SimBoard, timeout: Duration) -> u32 {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let sr = comm(board, dma::MM2S_DMASR);
+        if sr & (dma::DMASR_IDLE | dma::DMASR_ERRORS) != 0 {
+            return sr;
+        }
+        assert!(Instant::now() < deadline, "the comm transfer did not end within {timeout:?}: DMASR {sr:#x}");
+        board.write32(Device::Core, core::WATCHDOG_KICK, core::WATCHDOG_KICK_MAGIC);
+        std::thread::sleep(Duration::from_micros(200));
+    }
+}
+
+/// Writes Tx beam-weight vector `vector` over SPI.
+pub fn program_tx_vector(board: &SimBoard, vector: usize, weights: &[Complex32; ELEMENTS_PER_ARRAY]) {
+    let mut tx = sivers::header(sivers::awv_address(sivers::TX_AWV_TABLE, vector, 0), sivers::CMD_WRITE).to_vec();
+    for w in weights {
+        tx.extend_from_slice(&sivers::encode_weight(*w).to_be_bytes());
+    }
+    let mut rx = vec![0; tx.len()];
+    board.spi_transfer(&tx, &mut rx);
+}
+
+pub fn write_region(region: &DmaRegion, bytes: &[u8]) {
+    assert!(bytes.len() <= region.len());
+    // SAFETY: no transfer over the region is in flight (written before arming), so the CPU
+    // owns it; the copy stays inside its `len()` bytes.
+    unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), region.as_ptr(), bytes.len()) }
+}
+
+/// A packet as the test sent it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sent {
+    pub stream_id: u16,
+    pub sequence: u64,
+    pub payload: Vec<u8>,
+}
+
+/// The records of the peer's output file.
+pub fn read_records(path: &std::path::Path) -> Vec<Sent> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut records = Vec::new();
+    let mut at = 0;
+    while at < bytes.len() {
+        let sequence = u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap());
+        let stream_id = u16::from_le_bytes(bytes[at + 8..at + 10].try_into().unwrap());
+        let len = u32::from_le_bytes(bytes[at + 10..at + 14].try_into().unwrap()) as usize;
+        records.push(Sent { stream_id, sequence, payload: bytes[at + 14..at + 14 + len].to_vec() });
+        at += 14 + len;
+    }
+    records
 }
