@@ -6,6 +6,8 @@
 //! |---|---|
 //! | `/sys/class/uio/uio0/name` = `rascene-core`, `maps/map0/{addr,size}` | the same files in `DIR/sys/class/uio/uio0/` |
 //! | `/sys/class/uio/uio1/...` = `rascene-dma` | `DIR/sys/class/uio/uio1/` |
+//! | `/sys/class/uio/uio2/...` = `rascene-comm-dma` (map 1.1) | `DIR/sys/class/uio/uio2/`, its registers on `DIR/dev/uio2` |
+//! | `/dev/rascene-comm0`, `rascene-comm1`: the communication stream's buffers | files, as the others |
 //! | `/dev/uio0`, `/dev/uio1`: mmapped register maps | Unix-domain stream sockets serving map 0 one access at a time |
 //! | `/dev/uio0` read/write: the core's interrupt | `DIR/irq.sock`: the same 4-byte read/write semantics |
 //! | `/sys/class/u-dma-buf/<name>/{phys_addr,size,dma_coherent,sync_*}` | the same files; the sync triggers are accepted and ignored |
@@ -51,9 +53,13 @@ use crate::rf::RfParams;
 use crate::scene::Scene;
 
 pub use rascene_proto::regmap::linux::{
-    CORE_UIO_NAME, DMA_UIO_NAME, RX_BUFFER_NAMES, SOCKET_REGISTER_READ as REGISTER_READ,
-    SOCKET_REGISTER_WRITE as REGISTER_WRITE, TX_BUFFER_NAME,
+    COMM_BUFFER_NAMES, COMM_DMA_UIO_NAME, CORE_UIO_NAME, DMA_UIO_NAME, RX_BUFFER_NAMES,
+    SOCKET_REGISTER_READ as REGISTER_READ, SOCKET_REGISTER_WRITE as REGISTER_WRITE, TX_BUFFER_NAME,
 };
+
+/// Symbols each emulated communication buffer holds (the daemon's default
+/// `[payload] symbols_per_transfer`).
+pub const COMM_BUFFER_SYMBOLS: usize = 256;
 
 /// Largest SPI transfer accepted: spidev's `bufsiz` cannot exceed 4 MiB in practice, and a
 /// count above it is a framing error rather than a transfer.
@@ -69,6 +75,7 @@ const IRQ_CLIENT_POLL: Duration = Duration::from_millis(50);
 /// emulated bitstream; the driver does not use them).
 const CORE_MAP_PHYS_ADDR: u64 = 0xA000_0000;
 const DMA_MAP_PHYS_ADDR: u64 = 0xA001_0000;
+const COMM_DMA_MAP_PHYS_ADDR: u64 = 0xA002_0000;
 
 /// The files of an emulated tree under its directory.
 #[derive(Debug, Clone)]
@@ -99,7 +106,11 @@ impl DeviceTreeLayout {
     pub fn status_file(&self) -> PathBuf {
         self.dir.join("status")
     }
-    /// The daemon configuration with the `[linux]` section for this tree.
+    /// Where the daemon of [`DeviceTreeLayout::daemon_config`] takes payload packets.
+    pub fn payload_socket(&self) -> PathBuf {
+        self.dir.join("payload.sock")
+    }
+    /// The daemon configuration with the `[linux]` and `[payload]` sections for this tree.
     pub fn daemon_config(&self) -> PathBuf {
         self.dir.join("rascened.toml")
     }
@@ -177,6 +188,9 @@ pub struct ServeFileConfig {
     pub pacing: PacingSetting,
     /// The simulated radio, as the daemon's `[sim.rf]`.
     pub rf: RfParams,
+    /// A remote peer receiving the payload stream, as the daemon's `[sim.peer]` (its
+    /// modulation must be the daemon's `[payload] modulation`).
+    pub peer: Option<crate::peer::PeerConfig>,
 }
 
 impl ServeFileConfig {
@@ -185,6 +199,9 @@ impl ServeFileConfig {
         let config: ServeFileConfig = toml::from_str(&text)
             .map_err(|e| ServeError::Config { path: path.to_path_buf(), reason: e.to_string() })?;
         config.rf.validate().map_err(|e| ServeError::Config { path: path.to_path_buf(), reason: e.to_string() })?;
+        if let Some(peer) = &config.peer {
+            peer.validate().map_err(|e| ServeError::Config { path: path.to_path_buf(), reason: e.to_string() })?;
+        }
         Ok(config)
     }
 
@@ -199,6 +216,7 @@ impl ServeFileConfig {
         let mut sim = SimConfig::new(scene);
         sim.rf = self.rf.clone();
         sim.pacing = self.pacing.into();
+        sim.peer = self.peer.clone();
         Ok(sim)
     }
 }
@@ -290,21 +308,31 @@ fn prepare_directory(dir: &Path) -> Result<(), ServeError> {
 fn build(layout: &DeviceTreeLayout, config: SimConfig) -> Result<EmulatedBoard, ServeError> {
     let frame_bytes = config.numerology.frame_samples() * dma::BYTES_PER_SAMPLE;
     let buffer_bytes = frame_bytes.div_ceil(PAGE_BYTES) * PAGE_BYTES;
+    let comm_bytes = (COMM_BUFFER_SYMBOLS * config.numerology.symbol_len() * dma::BYTES_PER_SAMPLE)
+        .div_ceil(PAGE_BYTES)
+        * PAGE_BYTES;
     let board = SimBoard::new(config)?;
     let dev = layout.dev_root();
     create_dir(&dev)?;
 
     write_uio_device(&layout.uio_root().join("uio0"), CORE_UIO_NAME, CORE_MAP_PHYS_ADDR, core::MAP_SIZE)?;
     write_uio_device(&layout.uio_root().join("uio1"), DMA_UIO_NAME, DMA_MAP_PHYS_ADDR, dma::MAP_SIZE)?;
-    for name in std::iter::once(TX_BUFFER_NAME).chain(RX_BUFFER_NAMES) {
+    write_uio_device(&layout.uio_root().join("uio2"), COMM_DMA_UIO_NAME, COMM_DMA_MAP_PHYS_ADDR, dma::MAP_SIZE)?;
+    let buffers = std::iter::once(TX_BUFFER_NAME)
+        .chain(RX_BUFFER_NAMES)
+        .map(|name| (name, buffer_bytes))
+        .chain(COMM_BUFFER_NAMES.map(|name| (name, comm_bytes)));
+    for (name, bytes) in buffers {
         let node = dev.join(name);
         let region = board
-            .alloc_dma_file(&node, buffer_bytes)
+            .alloc_dma_file(&node, bytes)
             .map_err(|source| ServeError::io("create the u-dma-buf memory", &node, source))?;
-        write_udmabuf_attributes(&layout.udmabuf_root().join(name), region.phys_addr(), buffer_bytes)?;
+        write_udmabuf_attributes(&layout.udmabuf_root().join(name), region.phys_addr(), bytes)?;
     }
 
-    for (node, device) in [(dev.join("uio0"), Device::Core), (dev.join("uio1"), Device::Dma)] {
+    for (node, device) in
+        [(dev.join("uio0"), Device::Core), (dev.join("uio1"), Device::Dma), (dev.join("uio2"), Device::CommDma)]
+    {
         let board = board.clone();
         serve_concurrently(bind(&node)?, node, move |stream| serve_registers(&board, device, stream))?;
     }
@@ -372,6 +400,15 @@ fn write_udmabuf_attributes(dir: &Path, phys_addr: u64, size: usize) -> Result<(
 #[derive(Serialize)]
 struct DaemonConfigFile<'a> {
     linux: LinuxSection<'a>,
+    payload: PayloadSection<'a>,
+}
+
+/// The payload ingest inside the tree, so that daemons on different emulated boards do not
+/// meet on /run/rascene or a fixed UDP port.
+#[derive(Serialize)]
+struct PayloadSection<'a> {
+    unix_socket_path: &'a str,
+    udp_bind: &'a str,
 }
 
 #[derive(Serialize)]
@@ -385,10 +422,19 @@ struct LinuxSection<'a> {
     tx_buffer: &'a str,
     rx_buffers: [&'a str; 3],
     spidev: &'a str,
+    comm_dma_uio_name: &'a str,
+    comm_buffers: [&'a str; 2],
 }
 
 fn daemon_config_text(layout: &DeviceTreeLayout) -> Result<String, ServeError> {
-    let paths = [layout.uio_root(), layout.udmabuf_root(), layout.dev_root(), layout.irq_socket(), layout.spi_socket()];
+    let paths = [
+        layout.uio_root(),
+        layout.udmabuf_root(),
+        layout.dev_root(),
+        layout.irq_socket(),
+        layout.spi_socket(),
+        layout.payload_socket(),
+    ];
     let text: Vec<&str> = paths
         .iter()
         .map(|p| {
@@ -409,7 +455,10 @@ fn daemon_config_text(layout: &DeviceTreeLayout) -> Result<String, ServeError> {
             tx_buffer: TX_BUFFER_NAME,
             rx_buffers: RX_BUFFER_NAMES,
             spidev: text[4],
+            comm_dma_uio_name: COMM_DMA_UIO_NAME,
+            comm_buffers: COMM_BUFFER_NAMES,
         },
+        payload: PayloadSection { unix_socket_path: text[5], udp_bind: "127.0.0.1:0" },
     };
     let body = toml::to_string(&file).expect("strings and arrays of strings serialise");
     Ok(format!(
@@ -714,6 +763,12 @@ mod tests {
         assert_eq!(read_text(&uio.join("uio0/maps/map0/size")), "0x00004000\n");
         assert_eq!(read_text(&uio.join("uio1/name")), "rascene-dma\n");
         assert_eq!(read_text(&uio.join("uio1/maps/map0/size")), "0x00001000\n");
+        assert_eq!(read_text(&uio.join("uio2/name")), "rascene-comm-dma\n");
+        assert_eq!(read_text(&uio.join("uio2/maps/map0/size")), "0x00001000\n");
+        for name in COMM_BUFFER_NAMES {
+            let size: usize = read_text(&layout.udmabuf_root().join(name).join("size")).trim().parse().unwrap();
+            assert_eq!(size, (COMM_BUFFER_SYMBOLS * 1300 * 4usize).div_ceil(4096) * 4096, "{name}");
+        }
 
         // 256 symbols x 1300 samples x 4 bytes, in whole pages.
         let buffer_bytes = (256 * 1300 * 4usize).div_ceil(4096) * 4096;

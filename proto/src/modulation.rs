@@ -85,6 +85,14 @@ pub fn tx_codes_per_unit(valid_subcarriers: usize) -> f32 {
     TX_RATED_RMS_CODE / (valid_subcarriers as f32).sqrt()
 }
 
+/// int16 I/Q little-endian bytes of `samples` (whole numbers within the int16 range).
+fn pack_iq(samples: &[Complex32], out: &mut [u8]) {
+    for (sample, bytes) in samples.iter().zip(out.chunks_exact_mut(crate::regmap::dma::BYTES_PER_SAMPLE)) {
+        let ([i0, i1], [q0, q1]) = ((sample.re as i16).to_le_bytes(), (sample.im as i16).to_le_bytes());
+        bytes.copy_from_slice(&[i0, i1, q0, q1]);
+    }
+}
+
 /// The OFDM stage of the transmitter: X(k) on the valid subcarriers (ascending frequency) to one
 /// symbol of int16 I/Q little-endian DAC samples: unnormalised IFFT, times
 /// [`tx_codes_per_unit`], rounded and clamped to int16, cyclic prefix first (the body's last
@@ -133,16 +141,17 @@ impl OfdmModulator {
         }
         self.inverse.process_with_scratch(&mut self.time, &mut self.scratch);
         let scale = self.scale;
-        let code = |v: f32| (v * scale).round().clamp(i16::MIN as f32, i16::MAX as f32);
+        // Round to nearest (ties to even) by adding and removing 1.5 * 2^23: exact for |v| < 2^22
+        // (the clamp keeps it there), and unlike `f32::round` it vectorises on any x86-64.
+        const ROUNDING: f32 = 12_582_912.0;
+        let code = |v: f32| ((v * scale).clamp(i16::MIN as f32, i16::MAX as f32) + ROUNDING) - ROUNDING;
         for sample in self.time.iter_mut() {
             *sample = Complex32::new(code(sample.re), code(sample.im));
         }
         let n = self.fft_size;
-        let samples = self.time[n - self.cyclic_prefix..].iter().chain(self.time.iter());
-        for (sample, bytes) in samples.zip(out.chunks_exact_mut(crate::regmap::dma::BYTES_PER_SAMPLE)) {
-            bytes[..2].copy_from_slice(&(sample.re as i16).to_le_bytes());
-            bytes[2..].copy_from_slice(&(sample.im as i16).to_le_bytes());
-        }
+        let (prefix, body) = out.split_at_mut(self.cyclic_prefix * crate::regmap::dma::BYTES_PER_SAMPLE);
+        pack_iq(&self.time[n - self.cyclic_prefix..], prefix);
+        pack_iq(&self.time, body);
     }
 
     /// [`Self::modulate`], and the X(k) the int16 samples actually carry (their spectrum over

@@ -335,3 +335,37 @@ fn payload_in_the_sensing_symbols_reaches_a_near_peer_and_the_radar_still_sees_i
         assert!((c.elevation_deg - 5.0).abs() <= 3.0, "frame {}: {:.1} deg", f.header.sequence, c.elevation_deg);
     }
 }
+
+/// The payload stream through the device's interfaces: `hwsim serve` emulates UIO (the
+/// communication DMA is `uio2`), the u-dma-buf files and spidev; the daemon runs on them as on
+/// the device, with the Linux backends opening `rascene-comm-dma` and `rascene-comm0/1`.
+#[test]
+fn the_payload_stream_crosses_the_emulated_device_interfaces() {
+    use rascene_tests::processes::HwsimServe;
+    use std::ffi::OsStr;
+    let scratch = ScratchDir::new("payload-two-process");
+    let peer_output = scratch.path().join("peer.records");
+    let serve_config = scratch.path().join("hwsim.toml");
+    std::fs::write(
+        &serve_config,
+        format!("pacing = \"real_time\"\n[peer]\noutput = {:?}\n", peer_output.to_str().unwrap()),
+    )
+    .unwrap();
+    let board = HwsimServe::start(scratch.path(), &[OsStr::new("--config"), serve_config.as_os_str()], STARTUP_TIMEOUT);
+    let prefix = unique_prefix("payload-two-process");
+    let mut daemon = DaemonProcess::start(scratch.path(), "rascened.log", &board.layout.daemon_config(), &prefix, &[]);
+    wait_for_radio_frame_service(&prefix, STARTUP_TIMEOUT, &mut daemon);
+
+    let packets = Arc::new(random_packets(5_000_000, 8192, 0x2BAD));
+    let started = Instant::now();
+    send_all(connect(&board.layout.payload_socket(), STARTUP_TIMEOUT), packets.clone()).join().unwrap();
+    wait_for_file_bytes(&peer_output, expected_file_bytes(&packets), Duration::from_secs(300), || daemon.log());
+    println!("5 MB across the process boundary in {:.2} s", started.elapsed().as_secs_f64());
+    assert_identical_and_in_order(&read_records(&peer_output), &packets, 1);
+
+    daemon.signal("TERM");
+    let exit = daemon.wait_exit(Duration::from_secs(30));
+    assert!(exit.success(), "rascened exits with 0 on SIGTERM, got {exit}; its log:\n{}", daemon.log());
+    let exit = board.terminate(Duration::from_secs(10));
+    assert!(exit.success(), "hwsim serve exits with 0, got {exit}");
+}

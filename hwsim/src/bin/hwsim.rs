@@ -40,8 +40,8 @@ struct ServeArgs {
     /// channels are armed).
     #[arg(long, value_name = "MODE")]
     pacing: Option<PacingArg>,
-    /// Configuration file (TOML): `scene`, `pacing` ("real_time" or "fast") and `[rf]` as the
-    /// daemon's `[sim.rf]`.
+    /// Configuration file (TOML): `scene`, `pacing` ("real_time" or "fast"), `[rf]` as the
+    /// daemon's `[sim.rf]` and `[peer]` as its `[sim.peer]` (a payload receiver).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
 }
