@@ -34,6 +34,10 @@ pub struct DaemonConfig {
     pub realtime: crate::realtime::RealtimeConfig,
     /// The communication payload ingest sockets and queue (`[payload]`).
     pub payload: crate::payload::PayloadConfig,
+    /// The band and EIRP limit no configuration may exceed (`[regulatory]`).
+    pub regulatory: crate::regulatory::RegulatoryConfig,
+    /// The control socket of `rascene status` (`[control]`).
+    pub control: crate::control::ControlConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -206,6 +210,9 @@ impl DaemonConfig {
             peer.validate().map_err(|e| e.within("sim"))?;
         }
         self.payload.validate()?;
+        self.control.validate()?;
+        let r = &self.regulatory;
+        r.check(&self.numerology, r.tx_power_dbm, r.element_gain_dbi)?;
         if self.linux.rx_buffers.len() < 2 {
             return Err(ConfigError::out_of_range(
                 "linux.rx_buffers",

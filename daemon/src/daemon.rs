@@ -26,6 +26,7 @@ use thiserror::Error;
 use tracing::{error, info, warn};
 
 use crate::config::DaemonConfig;
+use crate::control::ControlHandle;
 use crate::dsp::tx::SensingWaveform;
 use crate::outputs::{OutputTables, Outputs};
 use crate::payload::tx::{SensingBurst, SensingLane};
@@ -34,6 +35,7 @@ use crate::pipeline::Pipeline;
 use crate::pose::{PoseConfig, PoseSource, PoseSourceKind, ServicePoseSource};
 use crate::publisher::{PublishError, RadioFramePublisher};
 use crate::stats::Stats;
+use rascene_proto::calibration::CalibrationTable;
 
 #[derive(Debug, Error)]
 pub enum DaemonError {
@@ -149,6 +151,10 @@ pub struct Daemon {
     processing: Option<thread::JoinHandle<Result<(), DaemonError>>>,
     payload: Option<PayloadStream>,
     service: String,
+    /// For the control socket's `reload_calibration`.
+    reload: Sender<CalibrationTable>,
+    calibration_file: Option<std::path::PathBuf>,
+    numerology: rascene_proto::numerology::OfdmNumerology,
 }
 
 impl Daemon {
@@ -245,6 +251,8 @@ impl Daemon {
         }
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Stats::default());
+        stats.calibrated.store(calibration.is_some(), Ordering::Relaxed);
+        let (reload, reloads) = bounded::<CalibrationTable>(1);
         let (free_tx, free_rx) = bounded::<Box<dyn DmaBuffer>>(rx_buffers.len());
         let (job_tx, job_rx) = bounded::<Job>(rx_buffers.len());
         for b in rx_buffers {
@@ -296,6 +304,7 @@ impl Daemon {
                         job_rx,
                         free_tx,
                         burst_returns,
+                        reloads,
                         &stats,
                         &stop,
                         max_frames,
@@ -347,6 +356,9 @@ impl Daemon {
             processing: Some(processing),
             payload: None,
             service,
+            reload,
+            calibration_file: config.sensing.calibration_file.clone(),
+            numerology: numerology.clone(),
         };
         if let (Some(runtime), Some(comm)) = (payload_runtime, comm_tx) {
             // On error the daemon drops here: both threads stop and RF goes off.
@@ -383,6 +395,18 @@ impl Daemon {
             "payload stream: ingest open"
         );
         Ok(PayloadStream { ingest, tx_counters, tx: Some(tx) })
+    }
+
+    /// What the control socket acts on ([`crate::control`]).
+    pub fn control(&self) -> ControlHandle {
+        ControlHandle {
+            stats: self.stats.clone(),
+            payload: self.payload.as_ref().map(|p| (p.ingest.counters(), p.tx_counters.clone())),
+            calibration_file: self.calibration_file.clone(),
+            numerology: self.numerology.clone(),
+            reload: self.reload.clone(),
+            requests: Default::default(),
+        }
     }
 
     /// The payload stream's counters: ingest and Tx; `None` without the stream.
@@ -479,6 +503,8 @@ fn acquisition_loop(
     arm(&mut board, first, &armed_burst)?;
     board.start(rf)?;
     let mut consecutive_faults = 0u32;
+    let mut rf_was_wanted = rf;
+    let mut frames_since_temperature = TEMPERATURE_EVERY_FRAMES;
     while !stop.load(Ordering::SeqCst) {
         match board.wait_frame(timeout) {
             Ok(frame) => {
@@ -513,10 +539,27 @@ fn acquisition_loop(
                     }
                 }
                 let rf_on = board.rf_on();
-                if rf && !rf_on && keeping_up {
-                    warn!("RF was off (watchdog); processing keeps up again, re-enabling RF");
+                let wanted = rf && stats.rf_requested.load(Ordering::Relaxed);
+                if !wanted && rf_on {
+                    info!("RF off (control socket)");
+                    board.rf_off();
+                } else if wanted && !rf_on && keeping_up {
+                    if rf_was_wanted {
+                        warn!("RF was off (watchdog); processing keeps up again, re-enabling RF");
+                        stats.rf_reenabled.fetch_add(1, Ordering::Relaxed);
+                    } else {
+                        info!("RF on (control socket)");
+                    }
                     board.reenable_rf();
-                    stats.rf_reenabled.fetch_add(1, Ordering::Relaxed);
+                }
+                rf_was_wanted = wanted;
+                frames_since_temperature += 1;
+                if frames_since_temperature >= TEMPERATURE_EVERY_FRAMES {
+                    frames_since_temperature = 0;
+                    match board.temperature_c() {
+                        Ok(t) => stats.set_temperature_c(t),
+                        Err(e) => warn!("cannot read the Sivers temperature: {e}"),
+                    }
                 }
                 stats.rf_on.store(board.rf_on(), Ordering::Relaxed);
             }
@@ -548,6 +591,9 @@ fn acquisition_loop(
     Ok(())
 }
 
+/// Frames between readings of the Sivers die temperature (about once a second at 10 frames/s).
+const TEMPERATURE_EVERY_FRAMES: u32 = 10;
+
 /// Arms the next frame with its payload burst, or the board's fill burst.
 fn arm(board: &mut Board, rx: Box<dyn DmaBuffer>, burst: &Option<SensingBurst>) -> Result<(), DaemonError> {
     board.arm_with_burst(rx, burst.as_ref().map(|b| &*b.buffer)).map_err(|f| f.error.into())
@@ -563,13 +609,21 @@ fn processing_loop(
     jobs: Receiver<Job>,
     free: Sender<Box<dyn DmaBuffer>>,
     bursts_back: Option<Sender<SensingBurst>>,
+    reloads: Receiver<CalibrationTable>,
     stats: &Stats,
     stop: &AtomicBool,
     max_frames: Option<u64>,
 ) -> Result<(), DaemonError> {
     let mut last_sequence: Option<u64> = None;
     let mut published = 0u64;
+    let mut template = template;
     while let Ok(job) = jobs.recv() {
+        if let Ok(table) = reloads.try_recv() {
+            pipeline.recalibrate(Some(&table));
+            template.flags |= FLAG_CALIBRATED;
+            stats.calibrated.store(true, Ordering::Relaxed);
+            info!("calibration reloaded (Tx->Rx delay {:.3} ns)", table.tx_rx_delay_s * 1e9);
+        }
         let started = Instant::now();
         let Job { buffer, info, burst } = job;
         if let Some(last) = last_sequence {

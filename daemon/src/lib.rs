@@ -3,15 +3,18 @@
 
 pub mod calibration;
 pub mod config;
+pub mod control;
 pub mod daemon;
 pub mod dsp;
 pub mod hardware;
+pub mod local_socket;
 pub mod outputs;
 pub mod payload;
 pub mod pipeline;
 pub mod pose;
 pub mod publisher;
 pub mod realtime;
+pub mod regulatory;
 pub mod sim;
 pub mod sim_backend;
 pub mod stats;

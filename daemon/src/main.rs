@@ -30,6 +30,11 @@ struct Cli {
     /// Configuration file (TOML); see deploy/rascened.toml for every key.
     #[arg(long, value_name = "FILE", global = true)]
     config: Option<PathBuf>,
+    /// Validate FILE (every key and range, the regulatory guard, the calibration file it
+    /// names; with --sim also the simulated radio and scene), print a summary, and exit: 0 if
+    /// valid, 1 with the error otherwise. Touches no hardware.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["config", "frames"])]
+    check_config: Option<PathBuf>,
     /// Prefix of the iceoryx2 service names (overrides publish.service_prefix).
     #[arg(long, value_name = "PREFIX")]
     service_prefix: Option<String>,
@@ -38,6 +43,10 @@ struct Cli {
     /// the rest of the link).
     #[arg(long, value_name = "FILE", requires = "sim")]
     peer_output: Option<PathBuf>,
+    /// Log format on stderr: `text` (human-readable; without timestamps under systemd, whose
+    /// journal stamps every line), or `json` (one object per line).
+    #[arg(long, value_name = "FORMAT", default_value = "text", global = true)]
+    log_format: LogFormat,
     /// Simulated frame pacing (overrides sim.pacing): real-time, or fast (as fast as processed).
     #[arg(long, value_name = "MODE", requires = "sim", global = true)]
     pacing: Option<PacingArg>,
@@ -101,20 +110,22 @@ fn parse_position(text: &str) -> Result<[f64; 3], String> {
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum PacingArg {
     RealTime,
     Fast,
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .init();
+    let cli = Cli::parse();
+    init_logging(cli.log_format);
     // iceoryx2 logs through its own logger; keep it to errors unless IOX2_LOG_LEVEL says otherwise.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
@@ -124,7 +135,23 @@ fn main() -> ExitCode {
     }
 }
 
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    match format {
+        LogFormat::Json => builder.json().init(),
+        // systemd sets JOURNAL_STREAM when stderr is the journal, which stamps every line itself.
+        LogFormat::Text if std::env::var_os("JOURNAL_STREAM").is_some() => {
+            builder.with_ansi(false).without_time().init()
+        }
+        LogFormat::Text => builder.with_ansi(std::io::stderr().is_terminal()).init(),
+    }
+}
+
 fn run(cli: Cli) -> Result<(), String> {
+    if let Some(path) = &cli.check_config {
+        return check_config(path, cli.sim, cli.scene.as_deref());
+    }
     let mut config = match &cli.config {
         Some(path) => DaemonConfig::from_path(path).map_err(|e| e.to_string())?,
         None => DaemonConfig::default(),
@@ -141,9 +168,16 @@ fn run(cli: Cli) -> Result<(), String> {
     if let Some(output) = &cli.peer_output {
         config.sim.peer.get_or_insert_with(Default::default).output = Some(output.clone());
     }
-    if cli.sim && config.payload.unix_socket_path == rascened::payload::PayloadConfig::default().unix_socket_path {
-        // /run/rascene is the service's; a user's simulation gets its own runtime directory.
-        config.payload.unix_socket_path = user_runtime_dir().join("rascene").join("payload.sock");
+    if cli.sim {
+        // /run/rascene is the service's; a user's simulation gets its own runtime directory,
+        // one per service prefix (two simulations need two prefixes anyway).
+        let dir = rascened::local_socket::user_runtime_dir().join(&config.publish.service_prefix);
+        if config.payload.unix_socket_path == rascened::payload::PayloadConfig::default().unix_socket_path {
+            config.payload.unix_socket_path = dir.join("payload.sock");
+        }
+        if config.control.socket_path == rascened::control::ControlConfig::default().socket_path {
+            config.control.socket_path = dir.join("control.sock");
+        }
     }
     config.validate().map_err(|e| e.to_string())?;
     let setup = if cli.sim {
@@ -181,17 +215,81 @@ fn run(cli: Cli) -> Result<(), String> {
     let daemon =
         Daemon::start_with_payload(&config, setup, RunLimits { max_frames: cli.frames }, Some(runtime.handle()))
             .map_err(|e| e.to_string())?;
+    let control = match config.control.enabled {
+        true => Some(rascened::control::ControlServer::start(&config.control, daemon.control(), runtime.handle())?),
+        false => None,
+    };
+    notify_systemd(&[sd_notify::NotifyState::Ready]);
     runtime.block_on(supervise(&daemon));
+    drop(control);
+    notify_systemd(&[sd_notify::NotifyState::Stopping]);
     daemon.join().map_err(|e| e.to_string())?;
     info!("stopped, RF off");
     Ok(())
 }
 
-/// `$XDG_RUNTIME_DIR`, else a per-user directory under /tmp.
-fn user_runtime_dir() -> PathBuf {
-    std::env::var_os("XDG_RUNTIME_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| std::env::temp_dir().join(format!("rascene-{}", nix::unistd::Uid::current())))
+/// `--check-config`: everything the daemon would check before touching the board.
+fn check_config(path: &std::path::Path, sim: bool, scene: Option<&std::path::Path>) -> Result<(), String> {
+    let config = DaemonConfig::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let n = &config.numerology;
+    let calibration = match &config.sensing.calibration_file {
+        Some(file) => {
+            let table = calibration::load(file, n).map_err(|e| format!("{}: {e}", path.display()))?;
+            format!("{} (Tx->Rx delay {:.3} ns)", file.display(), table.tx_rx_delay_s * 1e9)
+        }
+        None => "none".to_string(),
+    };
+    let r = &config.regulatory;
+    let (power, gain, radio) = if sim {
+        rascened::sim::check_simulated_radio(&config).map_err(|e| format!("{}: {e}", path.display()))?;
+        load_scene(&config, scene).map_err(|e| format!("{}: {e}", path.display()))?;
+        let rf = config.sim.radio();
+        (rf.tx_power_dbm, rf.element_gain_dbi, "the simulated radio ([sim.rf])")
+    } else {
+        (r.tx_power_dbm, r.element_gain_dbi, "[regulatory]")
+    };
+    let half = n.occupied_bandwidth_hz() / 2.0;
+    println!("{}: valid", path.display());
+    println!(
+        "  carrier {:.3} GHz, occupying {:.3} to {:.3} GHz inside {:.1} to {:.1} GHz",
+        n.carrier_hz / 1e9,
+        (n.carrier_hz - half) / 1e9,
+        (n.carrier_hz + half) / 1e9,
+        r.band_hz[0] / 1e9,
+        r.band_hz[1] / 1e9
+    );
+    println!(
+        "  worst-case EIRP {:.1} dBm of {radio} (limit {:.1} dBm)",
+        rascened::regulatory::worst_case_eirp_dbm(power, gain),
+        r.max_eirp_dbm
+    );
+    println!(
+        "  {:?} schedule, {} symbols per frame at {} frames/s, calibration {calibration}",
+        config.sensing.schedule, n.symbols_per_frame, n.frame_rate_hz
+    );
+    let p = &config.payload;
+    if p.enabled {
+        println!(
+            "  payload: {:?}, socket {}, UDP {}, beam {:.1} deg / {:.1} deg{}",
+            p.modulation,
+            p.unix_socket_path.display(),
+            p.udp_bind,
+            p.beam_azimuth_deg,
+            p.beam_elevation_deg,
+            if p.sensing_symbols { ", in the sensing symbols too" } else { "" }
+        );
+    } else {
+        println!("  payload: off");
+    }
+    println!("  services under {}/", config.publish.service_prefix);
+    Ok(())
+}
+
+/// Tells systemd (Type=notify) about the daemon's state; nothing without NOTIFY_SOCKET.
+fn notify_systemd(states: &[sd_notify::NotifyState]) {
+    if let Err(e) = sd_notify::notify(false, states) {
+        tracing::warn!("cannot notify systemd: {e}");
+    }
 }
 
 /// Prints the status line every second until a signal arrives or the daemon stops by itself.
@@ -216,11 +314,20 @@ async fn supervise(daemon: &Daemon) {
                 let elapsed = last.0.elapsed().as_secs_f64();
                 let rate = (snapshot.frames_published - last.1) as f64 / elapsed;
                 last = (Instant::now(), snapshot.frames_published);
-                match daemon.payload_status() {
-                    Some((ingest, tx)) => {
-                        info!(target: "rascened::status", "{} | {ingest} | {tx}", snapshot.status_line(rate))
-                    }
-                    None => info!(target: "rascened::status", "{}", snapshot.status_line(rate)),
+                daemon.stats().set_frames_per_s(rate);
+                let line = match daemon.payload_status() {
+                    Some((ingest, tx)) => format!("{} | {ingest} | {tx}", snapshot.status_line(rate)),
+                    None => snapshot.status_line(rate),
+                };
+                info!(target: "rascened::status", "{line}");
+                // The watchdog is fed only while frames keep being published: a daemon that
+                // stalls is restarted by systemd (its FPGA watchdog has turned RF off already).
+                let healthy = rate > 0.0;
+                let status = sd_notify::NotifyState::Status(&line);
+                if healthy {
+                    notify_systemd(&[status, sd_notify::NotifyState::Watchdog]);
+                } else {
+                    notify_systemd(&[status]);
                 }
             }
             _ = poll.tick() => {

@@ -30,8 +30,20 @@ pub struct Arithmetic {
 pub struct Pipeline {
     grid: Grid,
     cir: CirExtractor,
+    /// What the CIR extraction is built from, to rebuild it with a new calibration.
+    cir_setup: CirSetup,
     beamformer: Beamformer,
     virtual_cir: DMatrix<f32>,
+}
+
+/// The inputs of [`CirExtractor::new`] besides the grid and the calibration.
+struct CirSetup {
+    numerology: OfdmNumerology,
+    schedule: FrameSchedule,
+    waveform: SensingWaveform,
+    window: RangeWindow,
+    virtual_array: VirtualArray,
+    keep_pair_cirs: bool,
 }
 
 impl Pipeline {
@@ -48,7 +60,33 @@ impl Pipeline {
         let cir = CirExtractor::new(numerology, schedule, waveform, window, &virtual_array, &grid, calibration);
         let beamformer = Beamformer::new(&grid, &virtual_array, numerology.wavelength_m());
         let virtual_cir = beamformer.input_matrix();
-        Pipeline { grid, cir, beamformer, virtual_cir }
+        let cir_setup = CirSetup {
+            numerology: numerology.clone(),
+            schedule,
+            waveform: waveform.clone(),
+            window,
+            virtual_array,
+            keep_pair_cirs: false,
+        };
+        Pipeline { grid, cir, cir_setup, beamformer, virtual_cir }
+    }
+
+    /// Rebuilds the CIR extraction with `calibration` (a reload: allocates, takes a few ms, and
+    /// applies from the next frame).
+    pub fn recalibrate(&mut self, calibration: Option<&CalibrationTable>) {
+        let s = &self.cir_setup;
+        self.cir = CirExtractor::new(
+            &s.numerology,
+            s.schedule,
+            &s.waveform,
+            s.window,
+            &s.virtual_array,
+            &self.grid,
+            calibration,
+        );
+        if s.keep_pair_cirs {
+            self.cir.keep_pair_cirs();
+        }
     }
 
     pub fn grid(&self) -> &Grid {
@@ -78,6 +116,7 @@ impl Pipeline {
 
     /// Keeps every pair's CIR of each frame ([`Self::pair_cirs`], for `<prefix>/cir`).
     pub fn keep_pair_cirs(&mut self) {
+        self.cir_setup.keep_pair_cirs = true;
         self.cir.keep_pair_cirs();
     }
 

@@ -17,8 +17,21 @@ pub fn load_scene(config: &DaemonConfig, cli_scene: Option<&std::path::Path>) ->
     }
 }
 
+/// The regulatory guard on the simulated radio (`[sim.rf]`'s power and element gain), which
+/// stands in for the device's `[regulatory] tx_power_dbm` and `element_gain_dbi`.
+pub fn check_simulated_radio(config: &DaemonConfig) -> Result<(), DaemonError> {
+    let rf = config.sim.radio();
+    config.regulatory.check(&config.numerology, rf.tx_power_dbm, rf.element_gain_dbi).map_err(|e| {
+        DaemonError::Config(rascene_proto::ConfigError::invalid(
+            "sim.rf.tx_power_dbm",
+            format!("the simulated radio breaks the regulatory limit: {e}"),
+        ))
+    })
+}
+
 /// A simulated board for `config` showing `scene`, opened through the driver.
 pub fn open_sim_board(config: &DaemonConfig, scene: Scene) -> Result<(BoardSetup, SimBoard), DaemonError> {
+    check_simulated_radio(config)?;
     let mut sim = SimConfig::new(scene);
     sim.numerology = config.numerology.clone();
     sim.rf = config.sim.radio();

@@ -9,7 +9,6 @@ use rascene_driver::DriverCounters;
 /// Latencies kept for the percentiles of the status line.
 const LATENCY_WINDOW: usize = 128;
 
-#[derive(Default)]
 pub struct Stats {
     pub frames_published: AtomicU64,
     /// Frames the acquisition dropped because processing still held every Rx buffer.
@@ -27,6 +26,14 @@ pub struct Stats {
     pub poses_rejected: AtomicU64,
     /// Published frames whose pose source had no pose for them.
     pub frames_without_pose: AtomicU64,
+    /// RF as the control socket asks (`rf_off` / `rf_on`); the acquisition follows it.
+    pub rf_requested: AtomicBool,
+    /// A calibration is applied (at start, or by a reload).
+    pub calibrated: AtomicBool,
+    /// Published frames per second over the last second (f64 bits; the supervisor sets it).
+    frames_per_s_bits: AtomicU64,
+    /// Sivers die temperature, °C (f64 bits; NaN: not read yet).
+    temperature_c_bits: AtomicU64,
     driver: Mutex<DriverCounters>,
     latencies: Mutex<LatencyRing>,
 }
@@ -57,6 +64,10 @@ pub struct StatsSnapshot {
     pub poses_accepted: u64,
     pub poses_rejected: u64,
     pub frames_without_pose: u64,
+    pub rf_requested: bool,
+    pub calibrated: bool,
+    pub frames_per_s: f64,
+    pub temperature_c: Option<f64>,
     pub driver: DriverCounters,
     /// Frame start to publish, µs: median and maximum over the recent window.
     pub latency_p50_us: u32,
@@ -66,7 +77,38 @@ pub struct StatsSnapshot {
     pub processing_max_us: u32,
 }
 
+impl Default for Stats {
+    fn default() -> Self {
+        Stats {
+            frames_published: AtomicU64::new(0),
+            dropped_processing_behind: AtomicU64::new(0),
+            lost_in_sequence: AtomicU64::new(0),
+            publish_errors: AtomicU64::new(0),
+            rf_on: AtomicBool::new(false),
+            rf_reenabled: AtomicU64::new(0),
+            pose_service: AtomicBool::new(false),
+            poses_accepted: AtomicU64::new(0),
+            poses_rejected: AtomicU64::new(0),
+            frames_without_pose: AtomicU64::new(0),
+            rf_requested: AtomicBool::new(true),
+            calibrated: AtomicBool::new(false),
+            frames_per_s_bits: AtomicU64::new(0f64.to_bits()),
+            temperature_c_bits: AtomicU64::new(f64::NAN.to_bits()),
+            driver: Mutex::default(),
+            latencies: Mutex::default(),
+        }
+    }
+}
+
 impl Stats {
+    pub fn set_frames_per_s(&self, rate: f64) {
+        self.frames_per_s_bits.store(rate.to_bits(), Relaxed);
+    }
+
+    pub fn set_temperature_c(&self, celsius: f64) {
+        self.temperature_c_bits.store(celsius.to_bits(), Relaxed);
+    }
+
     pub fn record_frame(&self, frame_to_publish_us: u32, processing_us: u32) {
         self.frames_published.fetch_add(1, Relaxed);
         let mut ring = self.latencies.lock().unwrap_or_else(|p| p.into_inner());
@@ -99,6 +141,10 @@ impl Stats {
             poses_accepted: self.poses_accepted.load(Relaxed),
             poses_rejected: self.poses_rejected.load(Relaxed),
             frames_without_pose: self.frames_without_pose.load(Relaxed),
+            rf_requested: self.rf_requested.load(Relaxed),
+            calibrated: self.calibrated.load(Relaxed),
+            frames_per_s: f64::from_bits(self.frames_per_s_bits.load(Relaxed)),
+            temperature_c: Some(f64::from_bits(self.temperature_c_bits.load(Relaxed))).filter(|t| t.is_finite()),
             driver: *self.driver.lock().unwrap_or_else(|p| p.into_inner()),
             latency_p50_us,
             latency_max_us,

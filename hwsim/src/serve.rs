@@ -106,6 +106,11 @@ impl DeviceTreeLayout {
     pub fn status_file(&self) -> PathBuf {
         self.dir.join("status")
     }
+    /// The control socket of the daemon of [`DeviceTreeLayout::daemon_config`] (`rascene
+    /// --socket`; not the board's own [`DeviceTreeLayout::control_socket`]).
+    pub fn daemon_control_socket(&self) -> PathBuf {
+        self.dir.join("rascened-control.sock")
+    }
     /// Where the daemon of [`DeviceTreeLayout::daemon_config`] takes payload packets.
     pub fn payload_socket(&self) -> PathBuf {
         self.dir.join("payload.sock")
@@ -401,6 +406,13 @@ fn write_udmabuf_attributes(dir: &Path, phys_addr: u64, size: usize) -> Result<(
 struct DaemonConfigFile<'a> {
     linux: LinuxSection<'a>,
     payload: PayloadSection<'a>,
+    control: ControlSection<'a>,
+}
+
+/// The daemon's control socket inside the tree, likewise.
+#[derive(Serialize)]
+struct ControlSection<'a> {
+    socket_path: &'a str,
 }
 
 /// The payload ingest inside the tree, so that daemons on different emulated boards do not
@@ -434,6 +446,7 @@ fn daemon_config_text(layout: &DeviceTreeLayout) -> Result<String, ServeError> {
         layout.irq_socket(),
         layout.spi_socket(),
         layout.payload_socket(),
+        layout.daemon_control_socket(),
     ];
     let text: Vec<&str> = paths
         .iter()
@@ -459,6 +472,7 @@ fn daemon_config_text(layout: &DeviceTreeLayout) -> Result<String, ServeError> {
             comm_buffers: COMM_BUFFER_NAMES,
         },
         payload: PayloadSection { unix_socket_path: text[5], udp_bind: "127.0.0.1:0" },
+        control: ControlSection { socket_path: text[6] },
     };
     let body = toml::to_string(&file).expect("strings and arrays of strings serialise");
     Ok(format!(

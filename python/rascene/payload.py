@@ -19,11 +19,11 @@ from typing import BinaryIO, Iterator, Optional
 _RECORD_HEADER = struct.Struct("<QHI")
 
 
-def default_socket_path() -> str:
-    """Where `rascened --sim` listens by default: $XDG_RUNTIME_DIR/rascene/payload.sock, else
-    /tmp/rascene-<uid>/rascene/payload.sock."""
+def default_socket_path(prefix: str = "rascene") -> str:
+    """Where `rascened --sim --service-prefix PREFIX` listens by default:
+    $XDG_RUNTIME_DIR/PREFIX/payload.sock, else /tmp/rascene-<uid>/PREFIX/payload.sock."""
     runtime = os.environ.get("XDG_RUNTIME_DIR") or os.path.join("/tmp", f"rascene-{os.getuid()}")
-    return os.path.join(runtime, "rascene", "payload.sock")
+    return os.path.join(runtime, prefix, "payload.sock")
 
 
 class PayloadSender:

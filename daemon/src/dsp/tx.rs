@@ -14,6 +14,7 @@ use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::Complex32;
 
 /// X(k) on the valid subcarriers of every symbol of a sensing frame, and the burst.
+#[derive(Clone)]
 pub struct SensingWaveform {
     valid: usize,
     /// The sent X: symbols_per_frame x valid_subcarriers, ascending frequency, in the scale of

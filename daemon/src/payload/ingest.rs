@@ -11,7 +11,7 @@
 use std::io;
 use std::net::SocketAddr;
 use std::os::fd::AsRawFd;
-use std::os::unix::fs::{FileTypeExt, MetadataExt, PermissionsExt};
+
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering::Relaxed;
 use std::sync::Arc;
@@ -30,6 +30,7 @@ use tracing::{debug, info, warn};
 use super::counters::{IngestCounters, IngestSnapshot};
 use super::queue::{Closed, PacketQueue, PayloadReceiver};
 use super::{PayloadConfig, RefusalCode, StreamRefusal, UdpRefusal, MAX_SKIP_BYTES, SOURCE_UDP};
+use crate::local_socket::{self, SocketFile};
 
 /// Read buffers are at least this large, so that small packets share one allocation.
 const MIN_READ_BUFFER: usize = 64 * 1024;
@@ -55,8 +56,8 @@ pub enum IngestError {
 pub struct Ingest {
     counters: Arc<IngestCounters>,
     unix_path: PathBuf,
-    /// (device, inode) of the socket file we bound, so that shutdown removes only our own.
-    unix_identity: Option<(u64, u64)>,
+    /// Removed with the ingest (if still ours).
+    socket_file: Option<SocketFile>,
     udp_addr: SocketAddr,
     tasks: Vec<JoinHandle<()>>,
 }
@@ -75,11 +76,13 @@ impl Ingest {
     pub fn start(config: &PayloadConfig, runtime: &Handle) -> Result<(Ingest, PayloadReceiver), IngestError> {
         config.validate()?;
         let udp_addr = config.udp_addr()?;
-        let (listener, identity) = bind_unix(&config.unix_socket_path, config.unix_socket_mode)?;
+        let (listener, socket_file) =
+            local_socket::bind(&config.unix_socket_path, config.unix_socket_mode, "payload.unix_socket_path")
+                .map_err(|reason| IngestError::UnixSocket { path: config.unix_socket_path.clone(), reason })?;
         let mut ingest = Ingest {
             counters: Arc::new(IngestCounters::default()),
             unix_path: config.unix_socket_path.clone(),
-            unix_identity: Some(identity),
+            socket_file: Some(socket_file),
             udp_addr,
             tasks: Vec::new(),
         };
@@ -144,20 +147,7 @@ impl Ingest {
         for task in self.tasks.drain(..) {
             let _ = task.await;
         }
-        self.remove_socket_file();
-    }
-
-    fn remove_socket_file(&mut self) {
-        let Some(identity) = self.unix_identity.take() else { return };
-        // Another daemon may have replaced a socket file we still think ours: leave that one.
-        match std::fs::symlink_metadata(&self.unix_path) {
-            Ok(meta) if (meta.dev(), meta.ino()) == identity => {
-                if let Err(e) = std::fs::remove_file(&self.unix_path) {
-                    warn!("cannot remove the payload socket {}: {e}", self.unix_path.display());
-                }
-            }
-            _ => {}
-        }
+        self.socket_file.take();
     }
 }
 
@@ -166,45 +156,7 @@ impl Drop for Ingest {
         for task in &self.tasks {
             task.abort();
         }
-        self.remove_socket_file();
     }
-}
-
-fn bind_unix(path: &Path, mode: u32) -> Result<(std::os::unix::net::UnixListener, (u64, u64)), IngestError> {
-    let fail = |reason: String| IngestError::UnixSocket { path: path.to_path_buf(), reason };
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        if !dir.exists() {
-            std::fs::create_dir_all(dir).map_err(|e| {
-                let hint = if e.kind() == io::ErrorKind::PermissionDenied {
-                    " (create it with the daemon's user as owner, or point payload.unix_socket_path elsewhere)"
-                } else {
-                    ""
-                };
-                fail(format!("cannot create the directory {}: {e}{hint}", dir.display()))
-            })?;
-        }
-    }
-    match std::fs::symlink_metadata(path) {
-        Ok(meta) if meta.file_type().is_socket() => match std::os::unix::net::UnixStream::connect(path) {
-            Ok(_) => return Err(fail("another process is listening on this socket".into())),
-            Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {
-                std::fs::remove_file(path).map_err(|e| fail(format!("cannot remove the stale socket file: {e}")))?;
-                info!("removed the stale payload socket {}", path.display());
-            }
-            Err(e) => return Err(fail(format!("exists and cannot be probed: {e}"))),
-        },
-        Ok(_) => return Err(fail("exists and is not a socket; not removing it".into())),
-        Err(e) if e.kind() == io::ErrorKind::NotFound => {}
-        Err(e) => return Err(fail(format!("cannot inspect: {e}"))),
-    }
-    let listener = std::os::unix::net::UnixListener::bind(path).map_err(|e| fail(format!("cannot bind: {e}")))?;
-    // Between bind and chmod the file has the umask's permissions; the directory's
-    // permissions are what guards that instant.
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
-        .map_err(|e| fail(format!("cannot set permissions {mode:#o}: {e}")))?;
-    listener.set_nonblocking(true).map_err(|e| fail(format!("cannot make non-blocking: {e}")))?;
-    let meta = std::fs::symlink_metadata(path).map_err(|e| fail(format!("cannot inspect after bind: {e}")))?;
-    Ok((listener, (meta.dev(), meta.ino())))
 }
 
 fn bind_udp(addr: SocketAddr, receive_buffer: u32) -> Result<std::net::UdpSocket, String> {

@@ -1,0 +1,380 @@
+//! The control socket (`[control]`): a local Unix stream socket of JSON lines, for
+//! `rascene status` and scripts.
+//!
+//! ```text
+//! client -> daemon:  {"command": "status"}            one request per line (at most 4096 bytes)
+//! daemon -> client:  {"ok": true, "status": {...}}    one reply per line
+//! ```
+//!
+//! | command | does |
+//! |---|---|
+//! | `status` | the figures of the status line, as [`StatusReport`] |
+//! | `rf_off` | turns RF off; frames keep running on receiver noise, the payload stream pauses |
+//! | `rf_on` | turns RF back on (if `[sensing] rf` allows it) |
+//! | `reload_calibration` | reads `[sensing] calibration_file` again and applies it from the next frame; a file that does not load changes nothing |
+//!
+//! A line that is not one of these gets `{"ok": false, "error": "..."}` and changes nothing;
+//! the connection goes on. A line longer than 4096 bytes closes the connection.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::Arc;
+
+use crossbeam_channel::Sender;
+use rascene_proto::calibration::CalibrationTable;
+use rascene_proto::numerology::OfdmNumerology;
+use rascene_proto::ConfigError;
+use serde::{Deserialize, Serialize};
+use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+use tokio::net::{UnixListener, UnixStream};
+use tracing::{info, warn};
+
+use crate::local_socket::{self, SocketFile};
+use crate::payload::{IngestCounters, IngestSnapshot, TxCounters, TxSnapshot};
+use crate::stats::{Stats, StatsSnapshot};
+
+/// The longest request line accepted.
+pub const MAX_REQUEST_BYTES: usize = 4096;
+
+/// `[control]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Open the control socket.
+    pub enabled: bool,
+    /// Its path; the directory is created when missing. 1 to 107 bytes.
+    pub socket_path: PathBuf,
+    /// Its permission bits (connecting needs write permission), 0 to 0o777.
+    pub socket_mode: u32,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig { enabled: true, socket_path: PathBuf::from("/run/rascene/control.sock"), socket_mode: 0o660 }
+    }
+}
+
+impl ControlConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let len = self.socket_path.as_os_str().len();
+        if len == 0 || len > 107 || self.socket_path.file_name().is_none() {
+            return Err(ConfigError::out_of_range(
+                "control.socket_path",
+                format!("{:?}", self.socket_path),
+                "a file path of 1 to 107 bytes (the Unix socket address limit)",
+            ));
+        }
+        if self.socket_mode > 0o777 {
+            return Err(ConfigError::out_of_range(
+                "control.socket_mode",
+                format!("{:#o}", self.socket_mode),
+                "permission bits 0o000 to 0o777",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A request line: exactly `{"command": ...}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RequestLine {
+    pub command: Request,
+}
+
+/// The commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Request {
+    Status,
+    RfOff,
+    RfOn,
+    ReloadCalibration,
+}
+
+/// A reply line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reply {
+    pub ok: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub message: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub status: Option<StatusReport>,
+}
+
+impl Reply {
+    fn error(error: impl Into<String>) -> Reply {
+        Reply { ok: false, error: Some(error.into()), message: None, status: None }
+    }
+
+    fn done(message: impl Into<String>) -> Reply {
+        Reply { ok: true, error: None, message: Some(message.into()), status: None }
+    }
+}
+
+/// The daemon's figures, as `status` reports them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusReport {
+    /// Published radio frames per second over the last second.
+    pub frames_per_s: f64,
+    pub frames_published: u64,
+    /// Frame start to publish, and processing per frame, over the recent frames, ms.
+    pub latency_p50_ms: f64,
+    pub latency_max_ms: f64,
+    pub processing_p50_ms: f64,
+    pub processing_max_ms: f64,
+    pub dropped_processing_behind: u64,
+    pub lost_in_sequence: u64,
+    pub publish_errors: u64,
+    /// Board faults: timeouts, DMA errors, core errors, short transfers, missed interrupts.
+    pub timeouts: u64,
+    pub dma_errors: u64,
+    pub core_errors: u64,
+    pub short_transfers: u64,
+    pub missed_interrupts: u64,
+    pub dma_resets: u64,
+    pub rf_on: bool,
+    /// RF as the control socket last asked (`rf_off` / `rf_on`).
+    pub rf_requested: bool,
+    /// Sivers die temperature, °C (read about once a second); null before the first reading.
+    pub temperature_c: Option<f64>,
+    pub calibrated: bool,
+    pub payload: Option<PayloadReport>,
+}
+
+/// The payload stream's counters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PayloadReport {
+    pub accepted_packets: u64,
+    pub accepted_bytes: u64,
+    pub refused_packets: u64,
+    pub refused_oversized: u64,
+    pub refused_malformed: u64,
+    pub refused_rx_overflow: u64,
+    pub sent_packets: u64,
+    pub sent_bytes: u64,
+    pub sensing_packets: u64,
+    pub comm_dma_faults: u64,
+    pub sensing_frames_not_aired: u64,
+    pub resent_packets: u64,
+}
+
+impl PayloadReport {
+    fn of(ingest: &IngestSnapshot, tx: &TxSnapshot) -> PayloadReport {
+        PayloadReport {
+            accepted_packets: ingest.accepted_packets,
+            accepted_bytes: ingest.accepted_bytes,
+            refused_packets: ingest.refused_packets(),
+            refused_oversized: ingest.refused_oversized,
+            refused_malformed: ingest.refused_malformed,
+            refused_rx_overflow: ingest.refused_rx_overflow,
+            sent_packets: tx.packets_sent,
+            sent_bytes: tx.bytes_sent,
+            sensing_packets: tx.sensing_packets,
+            comm_dma_faults: tx.dma_faults,
+            sensing_frames_not_aired: tx.sensing_frames_not_aired,
+            resent_packets: tx.packets_resent,
+        }
+    }
+}
+
+impl StatusReport {
+    pub fn of(s: &StatsSnapshot, payload: Option<(IngestSnapshot, TxSnapshot)>) -> StatusReport {
+        let d = &s.driver;
+        StatusReport {
+            frames_per_s: s.frames_per_s,
+            frames_published: s.frames_published,
+            latency_p50_ms: s.latency_p50_us as f64 / 1e3,
+            latency_max_ms: s.latency_max_us as f64 / 1e3,
+            processing_p50_ms: s.processing_p50_us as f64 / 1e3,
+            processing_max_ms: s.processing_max_us as f64 / 1e3,
+            dropped_processing_behind: s.dropped_processing_behind,
+            lost_in_sequence: s.lost_in_sequence,
+            publish_errors: s.publish_errors,
+            timeouts: d.timeouts,
+            dma_errors: d.dma_errors,
+            core_errors: d.core_errors,
+            short_transfers: d.short_transfers,
+            missed_interrupts: d.missed_interrupts,
+            dma_resets: d.dma_resets,
+            rf_on: s.rf_on,
+            rf_requested: s.rf_requested,
+            temperature_c: s.temperature_c,
+            calibrated: s.calibrated,
+            payload: payload.map(|(i, t)| PayloadReport::of(&i, &t)),
+        }
+    }
+}
+
+/// What the control socket acts on: shared with the daemon's threads.
+#[derive(Clone)]
+pub struct ControlHandle {
+    pub(crate) stats: Arc<Stats>,
+    pub(crate) payload: Option<(Arc<IngestCounters>, Arc<TxCounters>)>,
+    pub(crate) calibration_file: Option<PathBuf>,
+    pub(crate) numerology: OfdmNumerology,
+    pub(crate) reload: Sender<CalibrationTable>,
+    pub(crate) requests: Arc<AtomicU64>,
+}
+
+impl ControlHandle {
+    pub fn status(&self) -> StatusReport {
+        let payload = self.payload.as_ref().map(|(i, t)| (i.snapshot(), t.snapshot()));
+        StatusReport::of(&self.stats.snapshot(), payload)
+    }
+
+    /// Carries out one request line.
+    pub fn execute(&self, line: &str) -> Reply {
+        self.requests.fetch_add(1, Relaxed);
+        let request = match serde_json::from_str::<RequestLine>(line) {
+            Ok(r) => r.command,
+            Err(e) => {
+                return Reply::error(format!(
+                    "not a request ({e}); send one JSON object per line: {{\"command\": \"status\" | \"rf_off\" | \
+                     \"rf_on\" | \"reload_calibration\"}}"
+                ))
+            }
+        };
+        match request {
+            Request::Status => Reply { ok: true, error: None, message: None, status: Some(self.status()) },
+            Request::RfOff => {
+                self.stats.rf_requested.store(false, Relaxed);
+                info!("control: RF off requested");
+                Reply::done("RF off from the next frame; frames keep running, the payload stream pauses")
+            }
+            Request::RfOn => {
+                self.stats.rf_requested.store(true, Relaxed);
+                info!("control: RF on requested");
+                Reply::done("RF on from the next frame (if [sensing] rf is true)")
+            }
+            Request::ReloadCalibration => {
+                let Some(path) = &self.calibration_file else {
+                    return Reply::error("no [sensing] calibration_file is configured: nothing to reload");
+                };
+                match crate::calibration::load(path, &self.numerology) {
+                    Ok(table) => match self.reload.try_send(table) {
+                        Ok(()) => {
+                            info!("control: calibration {} reloaded", path.display());
+                            Reply::done(format!("{} loaded; applied from the next frame", path.display()))
+                        }
+                        Err(_) => Reply::error("a reload is already pending; try again after the next frame"),
+                    },
+                    Err(e) => Reply::error(format!("{}: {e}; the calibration in use is kept", path.display())),
+                }
+            }
+        }
+    }
+}
+
+/// The running control socket: serves until dropped (then removes its file).
+pub struct ControlServer {
+    _socket_file: SocketFile,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Drop for ControlServer {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+impl ControlServer {
+    pub fn start(
+        config: &ControlConfig,
+        handle: ControlHandle,
+        runtime: &tokio::runtime::Handle,
+    ) -> Result<ControlServer, String> {
+        let (listener, socket_file) =
+            local_socket::bind(&config.socket_path, config.socket_mode, "control.socket_path")
+                .map_err(|e| format!("control.socket_path = {:?}: {e}", config.socket_path))?;
+        let _entered = runtime.enter();
+        let listener = UnixListener::from_std(listener).map_err(|e| format!("control socket: {e}"))?;
+        let task = runtime.spawn(accept_loop(listener, handle));
+        info!(socket = %config.socket_path.display(), "control socket listening");
+        Ok(ControlServer { _socket_file: socket_file, task })
+    }
+}
+
+async fn accept_loop(listener: UnixListener, handle: ControlHandle) {
+    loop {
+        match listener.accept().await {
+            Ok((stream, _)) => {
+                tokio::spawn(serve_connection(stream, handle.clone()));
+            }
+            Err(e) => {
+                warn!("control socket: accept failed: {e}");
+                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+            }
+        }
+    }
+}
+
+async fn serve_connection(stream: UnixStream, handle: ControlHandle) {
+    let (read, mut write) = stream.into_split();
+    let mut lines = BufReader::new(read.take_limited()).lines();
+    loop {
+        let line = match lines.next_line().await {
+            Ok(Some(line)) => line,
+            Ok(None) => return,
+            Err(e) => {
+                let reply = Reply::error(format!("{e}; closing the connection"));
+                let _ = write_reply(&mut write, &reply).await;
+                return;
+            }
+        };
+        if line.trim().is_empty() {
+            continue;
+        }
+        let reply = handle.execute(&line);
+        if write_reply(&mut write, &reply).await.is_err() {
+            return;
+        }
+    }
+}
+
+async fn write_reply(write: &mut tokio::net::unix::OwnedWriteHalf, reply: &Reply) -> std::io::Result<()> {
+    let mut text = serde_json::to_string(reply).expect("replies serialise");
+    text.push('\n');
+    write.write_all(text.as_bytes()).await
+}
+
+/// A reader that fails a line longer than [`MAX_REQUEST_BYTES`] instead of buffering it.
+trait TakeLimited: Sized {
+    fn take_limited(self) -> LineLimit<Self>;
+}
+
+impl<R: tokio::io::AsyncRead + Unpin> TakeLimited for R {
+    fn take_limited(self) -> LineLimit<R> {
+        LineLimit { inner: self, since_newline: 0 }
+    }
+}
+
+struct LineLimit<R> {
+    inner: R,
+    since_newline: usize,
+}
+
+impl<R: tokio::io::AsyncRead + Unpin> tokio::io::AsyncRead for LineLimit<R> {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        let before = buf.filled().len();
+        let poll = std::pin::Pin::new(&mut self.inner).poll_read(cx, buf);
+        if poll.is_ready() {
+            for &b in &buf.filled()[before..] {
+                self.since_newline = if b == b'\n' { 0 } else { self.since_newline + 1 };
+                if self.since_newline > MAX_REQUEST_BYTES {
+                    return std::task::Poll::Ready(Err(std::io::Error::new(
+                        std::io::ErrorKind::InvalidData,
+                        format!("a request line longer than {MAX_REQUEST_BYTES} bytes"),
+                    )));
+                }
+            }
+        }
+        poll
+    }
+}

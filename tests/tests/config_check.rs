@@ -1,0 +1,79 @@
+//! `rascened --check-config`: the documented example passes; bad values, unknown keys and the
+//! regulatory guard's refusals name the key and the accepted range, without touching hardware.
+//!
+//! Needs the `rascened` binary built (see `rascene_tests::processes`).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use rascene_tests::processes::{binary, ScratchDir};
+
+fn check(args: &[&str], config: &Path) -> (bool, String) {
+    let output =
+        Command::new(binary("rascened")).args(args).arg("--check-config").arg(config).output().expect("rascened runs");
+    let text = String::from_utf8_lossy(&output.stdout).into_owned() + &String::from_utf8_lossy(&output.stderr);
+    (output.status.success(), text)
+}
+
+fn write(scratch: &ScratchDir, name: &str, text: &str) -> PathBuf {
+    let path = scratch.path().join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn the_documented_example_is_valid_and_summarised() {
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/rascened.toml");
+    let (ok, text) = check(&[], &example);
+    assert!(ok, "{text}");
+    assert!(text.contains("valid"), "{text}");
+    assert!(text.contains("carrier 60.000 GHz, occupying 59.460 to 60.540 GHz inside 57.0 to 71.0 GHz"), "{text}");
+    assert!(text.contains("worst-case EIRP 37.0 dBm of [regulatory] (limit 40.0 dBm)"), "{text}");
+    let (ok, text) = check(&["--sim"], &example);
+    assert!(ok && text.contains("of the simulated radio"), "{text}");
+}
+
+#[test]
+fn refusals_name_the_key_and_the_accepted_range() {
+    let scratch = ScratchDir::new("check-config");
+    let cases = [
+        (
+            "carrier.toml",
+            "[numerology]\ncarrier_hz = 72.0e9\n",
+            &[][..],
+            vec!["numerology.carrier_hz", "57.5400 to 70.4600 GHz"],
+        ),
+        (
+            "band.toml",
+            "[numerology]\ncarrier_hz = 70.6e9\n",
+            &[],
+            vec!["numerology.carrier_hz", "occupying 70.0600 to 71.1400 GHz"],
+        ),
+        (
+            "eirp.toml",
+            "[regulatory]\ntx_power_dbm = 25.0\n",
+            &[],
+            vec!["regulatory.max_eirp_dbm", "42.0 dBm of EIRP", "at most 40.0 dBm"],
+        ),
+        (
+            "sim_power.toml",
+            "[sim.rf]\ntx_power_dbm = 30.0\n",
+            &["--sim"],
+            vec!["sim.rf.tx_power_dbm", "47.0 dBm of EIRP"],
+        ),
+        ("unknown.toml", "[payload]\nmodulation_scheme = \"qpsk\"\n", &[], vec!["modulation_scheme"]),
+        ("range.toml", "[payload]\nbeam_azimuth_deg = 75.0\n", &[], vec!["payload.beam_azimuth_deg", "-60 to 60"]),
+    ];
+    for (name, text, args, expected) in cases {
+        let path = write(&scratch, name, text);
+        let (ok, output) = check(args, &path);
+        assert!(!ok, "{name} passed: {output}");
+        for e in expected {
+            assert!(output.contains(e), "{name}: {e:?} missing from:\n{output}");
+        }
+    }
+    // A power the limit allows passes with the sim radio too.
+    let path = write(&scratch, "ok.toml", "[sim.rf]\ntx_power_dbm = 22.0\n");
+    let (ok, output) = check(&["--sim"], &path);
+    assert!(ok, "{output}");
+}

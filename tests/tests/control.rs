@@ -1,0 +1,106 @@
+//! The control socket and `rascene`: status figures of a running daemon, RF off and on, a
+//! calibration reload, and garbage refused without changing anything.
+//!
+//! Needs the `rascened` and `rascene` binaries built (see `rascene_tests::processes`).
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProcess, ScratchDir};
+use rascene_tests::unique_prefix;
+use rascened::control::{Reply, StatusReport};
+
+fn rascene(socket: &Path, args: &[&str]) -> (bool, String, String) {
+    let output = Command::new(binary("rascene")).arg("--socket").arg(socket).args(args).output().expect("rascene runs");
+    (
+        output.status.success(),
+        String::from_utf8_lossy(&output.stdout).into_owned(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
+fn status(socket: &Path) -> StatusReport {
+    let (ok, out, err) = rascene(socket, &["status", "--json"]);
+    assert!(ok, "rascene status: {err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"))
+}
+
+fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !f() {
+        assert!(Instant::now() < deadline, "{what} within {timeout:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
+    let scratch = ScratchDir::new("control");
+    let socket = scratch.path().join("control.sock");
+    let config = scratch.path().join("rascened.toml");
+    std::fs::write(
+        &config,
+        format!("[payload]\nenabled = false\n[control]\nsocket_path = {:?}\n", socket.to_str().unwrap()),
+    )
+    .unwrap();
+    let prefix = unique_prefix("control");
+    let mut daemon = DaemonProcess::start(scratch.path(), "rascened.log", &config, &prefix, &["--sim"]);
+    wait_for_radio_frame_service(&prefix, Duration::from_secs(60), &mut daemon);
+    wait_until("the control socket", Duration::from_secs(10), || socket.exists());
+    wait_until("a first frames/s figure", Duration::from_secs(10), || status(&socket).frames_per_s > 0.0);
+    wait_until("the temperature", Duration::from_secs(10), || status(&socket).temperature_c.is_some());
+
+    let s = status(&socket);
+    assert!((s.frames_per_s - 10.0).abs() < 1.0, "{s:?}");
+    assert!(s.rf_on && s.rf_requested && !s.calibrated && s.payload.is_none(), "{s:?}");
+    // The simulated die starts at 45 °C and warms slowly.
+    assert!((40.0..60.0).contains(&s.temperature_c.unwrap()), "{s:?}");
+    assert!(s.latency_p50_ms > 0.0 && s.processing_p50_ms > 0.0, "{s:?}");
+    let (ok, text, _) = rascene(&socket, &["status"]);
+    assert!(ok && text.contains("frames/s") && text.contains("RF on") && text.contains("payload: off"), "{text}");
+
+    let (ok, text, err) = rascene(&socket, &["rf-off"]);
+    assert!(ok && text.contains("RF off"), "{text}{err}");
+    wait_until("RF off", Duration::from_secs(2), || !status(&socket).rf_on);
+    let published = status(&socket).frames_published;
+    wait_until("frames while RF is off", Duration::from_secs(3), || status(&socket).frames_published >= published + 5);
+    let (ok, _, err) = rascene(&socket, &["rf-on"]);
+    assert!(ok, "{err}");
+    wait_until("RF on again", Duration::from_secs(2), || status(&socket).rf_on);
+    assert_eq!(status(&socket).timeouts, 0);
+
+    // No calibration file configured: refused, exit status 1, nothing changes.
+    let (ok, _, err) = rascene(&socket, &["reload-calibration"]);
+    assert!(!ok && err.contains("no [sensing] calibration_file"), "{err}");
+
+    // Garbage on the socket: an error reply per line, the connection goes on, nothing changes.
+    let mut stream = UnixStream::connect(&socket).unwrap();
+    let mut reader = BufReader::new(stream.try_clone().unwrap());
+    for garbage in ["hello", "{\"command\": \"self_destruct\"}", "{\"command\": \"rf_off\", \"now\": true}", "[1, 2]"] {
+        writeln!(stream, "{garbage}").unwrap();
+        let mut line = String::new();
+        reader.read_line(&mut line).unwrap();
+        let reply: Reply = serde_json::from_str(&line).unwrap();
+        assert!(!reply.ok && reply.error.as_deref().is_some_and(|e| e.contains("not a request")), "{garbage}: {line}");
+    }
+    writeln!(stream, "{{\"command\": \"status\"}}").unwrap();
+    let mut line = String::new();
+    reader.read_line(&mut line).unwrap();
+    let reply: Reply = serde_json::from_str(&line).unwrap();
+    assert!(reply.ok && reply.status.as_ref().is_some_and(|s| s.rf_on), "{line}");
+
+    // A line over the limit closes only that connection.
+    let mut flood = UnixStream::connect(&socket).unwrap();
+    let _ = flood.write_all(&vec![b'x'; 10_000]);
+    let mut reply = String::new();
+    let _ = BufReader::new(&flood).read_line(&mut reply);
+    assert!(reply.contains("longer than 4096"), "{reply}");
+    assert!(status(&socket).rf_on);
+
+    daemon.signal("TERM");
+    assert!(daemon.wait_exit(Duration::from_secs(30)).success(), "{}", daemon.log());
+    assert!(!socket.exists(), "the socket file is removed at exit");
+}

@@ -1,0 +1,137 @@
+//! The deploy/ pieces: the systemd unit passes `systemd-analyze verify`; the udev rules and the
+//! device-tree snippet name every device the driver opens, with buffers large enough; the
+//! daemon speaks sd_notify (READY, STATUS, WATCHDOG while frames flow, STOPPING) and logs JSON
+//! when asked.
+//!
+//! Needs the `rascened` binary built (see `rascene_tests::processes`) and `systemd-analyze`.
+
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rascene_proto::numerology::OfdmNumerology;
+use rascene_proto::regmap::{dma, linux};
+use rascene_tests::processes::{binary, ScratchDir};
+use rascene_tests::unique_prefix;
+
+fn deploy(file: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy").join(file)
+}
+
+fn read(file: &str) -> String {
+    std::fs::read_to_string(deploy(file)).unwrap_or_else(|e| panic!("deploy/{file}: {e}"))
+}
+
+#[test]
+fn the_unit_passes_systemd_analyze_verify() {
+    let scratch = ScratchDir::new("deploy-unit");
+    // The unit names the installed binary; verify it against the one built here.
+    let unit = read("rascened.service").replace("/usr/bin/rascened", binary("rascened").to_str().unwrap());
+    let path = scratch.path().join("rascened.service");
+    std::fs::write(&path, unit).unwrap();
+    let output = Command::new("systemd-analyze")
+        .arg("verify")
+        .arg(&path)
+        .output()
+        .expect("systemd-analyze runs (systemd's tools are part of the CI image)");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success() && stderr.trim().is_empty(), "systemd-analyze verify: {}\n{stderr}", output.status);
+    let text = read("rascened.service");
+    for needed in [
+        "Type=notify",
+        "WatchdogSec=",
+        "Restart=on-failure",
+        "NoNewPrivileges=yes",
+        "ProtectSystem=strict",
+        "RemoveIPC=no",
+        "DeviceAllow=char-uio rw",
+        "DeviceAllow=char-u-dma-buf rw",
+        "DeviceAllow=char-spidev rw",
+        "User=rascene",
+    ] {
+        assert!(text.contains(needed), "the unit lacks {needed}");
+    }
+}
+
+#[test]
+fn udev_rules_and_device_tree_name_every_device_the_driver_opens() {
+    let rules = read("99-rascene.rules");
+    let dts = read("rascene-overlay.dtsi");
+    for name in [linux::CORE_UIO_NAME, linux::DMA_UIO_NAME, linux::COMM_DMA_UIO_NAME] {
+        assert!(rules.contains(&format!("ATTR{{name}}==\"{name}\"")), "udev rules lack the UIO device {name}");
+        assert!(dts.contains(&format!("{name}@")), "device tree lacks the UIO node {name}");
+    }
+    assert!(rules.contains("SUBSYSTEM==\"u-dma-buf\", KERNEL==\"rascene-*\""), "udev rules lack the u-dma-bufs");
+    let spidev = rascene_driver::linux::LinuxBackendConfig::default().spidev;
+    let spidev = spidev.file_name().unwrap().to_str().unwrap();
+    assert!(rules.contains(&format!("KERNEL==\"{spidev}\"")), "udev rules lack {spidev}");
+    // Every buffer the driver opens, each holding a default frame burst (or 256 comm symbols).
+    let n = OfdmNumerology::default();
+    let burst = n.frame_samples() * dma::BYTES_PER_SAMPLE;
+    let buffers = std::iter::once(linux::TX_BUFFER_NAME).chain(linux::RX_BUFFER_NAMES).chain(linux::COMM_BUFFER_NAMES);
+    for name in buffers {
+        let at = dts.find(&format!("device-name = \"{name}\";")).unwrap_or_else(|| panic!("device tree lacks {name}"));
+        let size = dts[at..].split("size = <").nth(1).and_then(|s| s.split('>').next()).unwrap();
+        let size = usize::from_str_radix(size.trim_start_matches("0x"), 16).unwrap();
+        assert!(size >= burst, "{name}: {size} bytes, a frame burst needs {burst}");
+    }
+}
+
+#[test]
+fn the_daemon_notifies_systemd_and_logs_json_when_asked() {
+    let scratch = ScratchDir::new("deploy-notify");
+    let socket_path = scratch.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+    let config = scratch.path().join("rascened.toml");
+    std::fs::write(&config, "[payload]\nenabled = false\n").unwrap();
+    let stderr_path = scratch.path().join("rascened.log");
+    let prefix = unique_prefix("deploy-notify");
+    let mut child = Command::new(binary("rascened"))
+        .args(["--sim", "--frames", "35", "--log-format", "json", "--service-prefix", &prefix, "--config"])
+        .arg(&config)
+        .env("NOTIFY_SOCKET", &socket_path)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&stderr_path).unwrap())
+        .spawn()
+        .unwrap();
+    let mut messages = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut buffer = [0u8; 4096];
+    while Instant::now() < deadline {
+        if let Ok(n) = socket.recv(&mut buffer) {
+            messages.push(String::from_utf8_lossy(&buffer[..n]).into_owned());
+        }
+        if child.try_wait().unwrap().is_some() {
+            while let Ok(n) = socket.recv(&mut buffer) {
+                messages.push(String::from_utf8_lossy(&buffer[..n]).into_owned());
+            }
+            break;
+        }
+    }
+    let status = child.wait().unwrap();
+    let log = std::fs::read_to_string(&stderr_path).unwrap();
+    assert!(status.success(), "rascened: {status}\n{log}");
+    let index = |what: &str| messages.iter().position(|m| m.lines().any(|l| l.starts_with(what)));
+    let ready = index("READY=1").unwrap_or_else(|| panic!("no READY=1 in {messages:?}"));
+    let stopping = index("STOPPING=1").unwrap_or_else(|| panic!("no STOPPING=1 in {messages:?}"));
+    assert!(ready < stopping, "{messages:?}");
+    let statuses: Vec<&String> = messages.iter().filter(|m| m.contains("STATUS=") && m.contains("frames/s")).collect();
+    assert!(statuses.len() >= 2, "a STATUS line a second: {messages:?}");
+    assert!(
+        statuses.iter().all(|m| m.contains("WATCHDOG=1")),
+        "frames flowed, so every status fed the watchdog: {messages:?}"
+    );
+    // JSON on stderr: one object per line.
+    let lines: Vec<&str> = log.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert!(lines.len() >= 3, "{log}");
+    for line in &lines {
+        assert!(
+            line.starts_with('{') && line.ends_with('}') && line.contains("\"level\":"),
+            "not a JSON log line: {line}"
+        );
+    }
+    assert!(lines.iter().any(|l| l.contains("frames/s")), "the status line is logged too: {log}");
+}
