@@ -279,19 +279,37 @@ pub fn run(
 /// clipped or failed are skipped and counted).
 pub fn capture(config: &DaemonConfig, setup: BoardSetup, frames: u32) -> Result<PairSpectra, DaemonError> {
     let BoardSetup { mut board, mut rx_buffers, .. } = setup;
-    let numerology = config.numerology.clone();
+    configure_one_hot(config, &mut board)?;
+    capture_on(&mut board, &mut rx_buffers, &config.numerology, frames, true)
+}
+
+/// Configures `board` for one-hot frames of the fill pattern, as the captures need.
+pub fn configure_one_hot(config: &DaemonConfig, board: &mut rascene_driver::Board) -> Result<(), DaemonError> {
     board.configure(&BoardConfig {
-        numerology: numerology.clone(),
+        numerology: config.numerology.clone(),
         schedule: FrameSchedule::OneHot,
         watchdog_timeout: config.watchdog_timeout(),
         comm_beam: None,
     })?;
+    SensingWaveform::fill_pattern(&config.numerology).write_burst(&config.numerology, board.tx_samples_mut());
+    Ok(())
+}
+
+/// [`capture`] on a board [`configure_one_hot`] set up, with RF on or off; the board is
+/// stopped (RF off) afterwards, its Rx buffers back in `rx_buffers`.
+pub fn capture_on(
+    board: &mut rascene_driver::Board,
+    rx_buffers: &mut Vec<Box<dyn rascene_driver::DmaBuffer>>,
+    numerology: &OfdmNumerology,
+    frames: u32,
+    rf: bool,
+) -> Result<PairSpectra, DaemonError> {
+    let numerology = numerology.clone();
     let waveform = SensingWaveform::fill_pattern(&numerology);
-    waveform.write_burst(&numerology, board.tx_samples_mut());
     let mut spectra = PairSpectra::new(&numerology, &waveform);
     let first = rx_buffers.pop().ok_or(DaemonError::Hardware("no Rx buffer".into()))?;
     board.arm(first).map_err(|f| f.error)?;
-    board.start(true)?;
+    board.start(rf)?;
     let timeout = Duration::from_secs_f64(3.0 / numerology.frame_rate_hz).max(Duration::from_millis(300));
     let (mut clipped, mut failed) = (0u32, 0u32);
     while spectra.frames() < frames {
@@ -330,8 +348,13 @@ pub fn capture(config: &DaemonConfig, setup: BoardSetup, frames: u32) -> Result<
         }
     }
     board.rf_off();
+    board.stop();
+    // The armed buffer comes back with the stopped DMA (`stop` resets it).
+    if let Some(buffer) = board.take_armed() {
+        rx_buffers.push(buffer);
+    }
     if clipped + failed > 0 {
-        warn!(clipped, failed, "frames left out of the calibration");
+        warn!(clipped, failed, "frames left out of the capture");
     }
     Ok(spectra)
 }

@@ -23,6 +23,7 @@ use std::sync::Arc;
 use crossbeam_channel::Sender;
 use rascene_proto::calibration::CalibrationTable;
 use rascene_proto::numerology::OfdmNumerology;
+use rascene_proto::status::{self, DaemonStatus};
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
@@ -141,6 +142,8 @@ pub struct StatusReport {
     /// Sivers die temperature, °C (read about once a second); null before the first reading.
     pub temperature_c: Option<f64>,
     pub calibrated: bool,
+    /// The board is the simulator.
+    pub simulated: bool,
     pub payload: Option<PayloadReport>,
 }
 
@@ -181,7 +184,47 @@ impl PayloadReport {
 }
 
 impl StatusReport {
-    pub fn of(s: &StatsSnapshot, payload: Option<(IngestSnapshot, TxSnapshot)>) -> StatusReport {
+    /// The `<prefix>/status` message of these figures, the `sequence`-th.
+    pub fn to_message(&self, sequence: u64, sys_timestamp_ns: u64) -> DaemonStatus {
+        let flag = |set: bool, bit: u64| if set { bit } else { 0 };
+        let p = self.payload.as_ref();
+        let count = |f: fn(&PayloadReport) -> u64| p.map_or(0, f);
+        DaemonStatus {
+            sequence,
+            sys_timestamp_ns,
+            frames_published: self.frames_published,
+            frames_per_s: self.frames_per_s,
+            latency_p50_ms: self.latency_p50_ms,
+            latency_max_ms: self.latency_max_ms,
+            processing_p50_ms: self.processing_p50_ms,
+            processing_max_ms: self.processing_max_ms,
+            dropped_processing_behind: self.dropped_processing_behind,
+            lost_in_sequence: self.lost_in_sequence,
+            publish_errors: self.publish_errors,
+            timeouts: self.timeouts,
+            dma_errors: self.dma_errors,
+            core_errors: self.core_errors,
+            short_transfers: self.short_transfers,
+            missed_interrupts: self.missed_interrupts,
+            dma_resets: self.dma_resets,
+            temperature_c: self.temperature_c.unwrap_or(f64::NAN),
+            flags: flag(self.rf_on, status::FLAG_RF_ON)
+                | flag(self.rf_requested, status::FLAG_RF_REQUESTED)
+                | flag(self.calibrated, status::FLAG_CALIBRATED)
+                | flag(p.is_some(), status::FLAG_PAYLOAD)
+                | flag(self.simulated, status::FLAG_SIMULATED),
+            payload_accepted_packets: count(|p| p.accepted_packets),
+            payload_accepted_bytes: count(|p| p.accepted_bytes),
+            payload_refused_packets: count(|p| p.refused_packets),
+            payload_sent_packets: count(|p| p.sent_packets),
+            payload_sent_bytes: count(|p| p.sent_bytes),
+            payload_resent_packets: count(|p| p.resent_packets),
+            payload_comm_dma_faults: count(|p| p.comm_dma_faults),
+            ..DaemonStatus::default()
+        }
+    }
+
+    pub fn of(s: &StatsSnapshot, payload: Option<(IngestSnapshot, TxSnapshot)>, simulated: bool) -> StatusReport {
         let d = &s.driver;
         StatusReport {
             frames_per_s: s.frames_per_s,
@@ -203,6 +246,7 @@ impl StatusReport {
             rf_requested: s.rf_requested,
             temperature_c: s.temperature_c,
             calibrated: s.calibrated,
+            simulated,
             payload: payload.map(|(i, t)| PayloadReport::of(&i, &t)),
         }
     }
@@ -217,12 +261,13 @@ pub struct ControlHandle {
     pub(crate) numerology: OfdmNumerology,
     pub(crate) reload: Sender<CalibrationTable>,
     pub(crate) requests: Arc<AtomicU64>,
+    pub(crate) simulated: bool,
 }
 
 impl ControlHandle {
     pub fn status(&self) -> StatusReport {
         let payload = self.payload.as_ref().map(|(i, t)| (i.snapshot(), t.snapshot()));
-        StatusReport::of(&self.stats.snapshot(), payload)
+        StatusReport::of(&self.stats.snapshot(), payload, self.simulated)
     }
 
     /// Carries out one request line.

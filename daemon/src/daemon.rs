@@ -155,6 +155,7 @@ pub struct Daemon {
     reload: Sender<CalibrationTable>,
     calibration_file: Option<std::path::PathBuf>,
     numerology: rascene_proto::numerology::OfdmNumerology,
+    simulated: bool,
 }
 
 impl Daemon {
@@ -359,6 +360,7 @@ impl Daemon {
             reload,
             calibration_file: config.sensing.calibration_file.clone(),
             numerology: numerology.clone(),
+            simulated,
         };
         if let (Some(runtime), Some(comm)) = (payload_runtime, comm_tx) {
             // On error the daemon drops here: both threads stop and RF goes off.
@@ -406,6 +408,7 @@ impl Daemon {
             numerology: self.numerology.clone(),
             reload: self.reload.clone(),
             requests: Default::default(),
+            simulated: self.simulated,
         }
     }
 

@@ -1,6 +1,7 @@
 //! `rascened`: the Rascene real-time sensing daemon, as a library so that tests and tools can
 //! run it in-process. The binary is `src/main.rs`.
 
+pub mod bringup;
 pub mod calibration;
 pub mod config;
 pub mod control;

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use rascene_proto::status::{DaemonStatus, STATUS_SERVICE};
 use rascened::calibration::{self, CalibrationStep};
 use rascened::config::{DaemonConfig, SimPacing};
 use rascened::daemon::{Daemon, RunLimits};
@@ -56,6 +57,12 @@ struct Cli {
 
 #[derive(clap::Subcommand, Debug)]
 enum Command {
+    /// Bench bring-up checks, each line PASS or FAIL with its figures; exit status 1 if any
+    /// failed (deploy/bringup.sh runs them all).
+    Bringup {
+        #[command(subcommand)]
+        check: BringupCheck,
+    },
     /// Measure a calibration file (proto/CALIBRATION.md) instead of sensing: first
     /// `background` with nothing in front of the array, then `reflector` with a corner
     /// reflector at a known position. Point `[sensing] calibration_file` at the result.
@@ -65,6 +72,25 @@ enum Command {
         /// Frames to average.
         #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=100_000), global = true)]
         calibration_frames: u32,
+    },
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum BringupCheck {
+    /// Bitstream and register-map version, Sivers chip id and temperature, the board clock
+    /// against the system clock, every beam-table word written and read back, and every
+    /// Tx/Rx pair's leakage path against the noise (RF on for the capture only).
+    Board {
+        /// Frames to average for the leakage check, each with RF off and on.
+        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+        frames: u32,
+    },
+    /// Runs the daemon for a while and checks frame rate, drops, faults, RF, latency and
+    /// temperature.
+    Soak {
+        /// How long, seconds.
+        #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u64).range(1..=86_400))]
+        seconds: u64,
     },
 }
 
@@ -198,6 +224,15 @@ fn run(cli: Cli) -> Result<(), String> {
     } else {
         open_hardware_board(&config).map_err(|e| format!("{e} (without hardware, run with --sim)"))?
     };
+    if let Some(Command::Bringup { check }) = &cli.command {
+        let (step, report) = match check {
+            BringupCheck::Board { frames } => ("board", rascened::bringup::board(&config, setup, *frames)),
+            BringupCheck::Soak { seconds } => ("soak", rascened::bringup::soak(&config, setup, *seconds)),
+        };
+        let report = report.map_err(|e| e.to_string())?;
+        print!("{}", report.text(step));
+        return if report.passed() { Ok(()) } else { Err(format!("bring-up {step} failed")) };
+    }
     if let Some(Command::Calibrate { step, calibration_frames }) = &cli.command {
         let (step, base, output) = match step {
             CalibrateStep::Background { output } => (CalibrationStep::Background, None, output),
@@ -220,7 +255,7 @@ fn run(cli: Cli) -> Result<(), String> {
         false => None,
     };
     notify_systemd(&[sd_notify::NotifyState::Ready]);
-    runtime.block_on(supervise(&daemon));
+    runtime.block_on(supervise(&daemon, &config.publish.service_prefix));
     drop(control);
     notify_systemd(&[sd_notify::NotifyState::Stopping]);
     daemon.join().map_err(|e| e.to_string())?;
@@ -293,7 +328,7 @@ fn notify_systemd(states: &[sd_notify::NotifyState]) {
 }
 
 /// Prints the status line every second until a signal arrives or the daemon stops by itself.
-async fn supervise(daemon: &Daemon) {
+async fn supervise(daemon: &Daemon, prefix: &str) {
     use tokio::signal::unix::{signal, SignalKind};
     let (Ok(mut terminate), Ok(mut interrupt)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt()))
     else {
@@ -305,6 +340,20 @@ async fn supervise(daemon: &Daemon) {
     status.tick().await;
     let mut poll = tokio::time::interval(Duration::from_millis(20));
     let mut last = (Instant::now(), 0u64);
+    let control = daemon.control();
+    let status_publisher = match rascened::publisher::SamplePublisher::<u8, DaemonStatus>::create_with_qos(
+        prefix,
+        STATUS_SERVICE,
+        0,
+        &rascene_proto::status::QOS,
+    ) {
+        Ok(p) => Some(p),
+        Err(e) => {
+            error!("{e}; no {prefix}/{STATUS_SERVICE} service");
+            None
+        }
+    };
+    let mut status_sequence = 0u64;
     loop {
         tokio::select! {
             _ = terminate.recv() => { info!("SIGTERM: stopping"); break; }
@@ -322,6 +371,16 @@ async fn supervise(daemon: &Daemon) {
                 info!(target: "rascened::status", "{line}");
                 // The watchdog is fed only while frames keep being published: a daemon that
                 // stalls is restarted by systemd (its FPGA watchdog has turned RF off already).
+                if let Some(publisher) = &status_publisher {
+                    let now_ns = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_nanos() as u64);
+                    let message = control.status().to_message(status_sequence, now_ns);
+                    status_sequence += 1;
+                    if let Err(e) = publisher.publish(message, |_, _| ()) {
+                        tracing::warn!("{e}");
+                    }
+                }
                 let healthy = rate > 0.0;
                 let status = sd_notify::NotifyState::Status(&line);
                 if healthy {

@@ -159,6 +159,32 @@ impl Board {
         self.identity
     }
 
+    /// The free-running board clock, ns (BOARD_TIME).
+    pub fn board_time_ns(&self) -> u64 {
+        read64(&*self.core, core::BOARD_TIME_LO, core::BOARD_TIME_HI)
+    }
+
+    /// Bring-up check of the Sivers beam-weight tables: writes a pattern that sets every code
+    /// of every element word (both 6-bit components run through all 64 codes across the
+    /// vectors) into all 64 vectors of both tables, and reads each back ([`Sivers::program_beams`]
+    /// compares every word). [`Board::configure`] reprograms the tables afterwards. Returns the
+    /// element words verified.
+    pub fn check_beam_tables(&mut self) -> Result<usize, DriverError> {
+        use rascene_proto::regmap::sivers as reg;
+        let vectors: Vec<BeamWeights> = (0..reg::AWV_VECTORS)
+            .map(|v| {
+                std::array::from_fn(|e| {
+                    let (i, q) = ((v + e) % 64, (v * 3 + e * 5) % 64);
+                    rascene_proto::Complex32::new(reg::weight_value(i as u16), reg::weight_value(q as u16))
+                })
+            })
+            .collect();
+        for table in [BeamTable::Tx, BeamTable::Rx] {
+            self.sivers.program_beams(table, &vectors)?;
+        }
+        Ok(2 * reg::AWV_VECTORS * reg::AWV_ELEMENTS)
+    }
+
     pub fn counters(&self) -> DriverCounters {
         self.counters
     }
@@ -289,6 +315,11 @@ impl Board {
         self.core.write32(core::CONTROL, 0);
         self.write_dmacr_reset();
         let _ = self.irq.set_enabled(false);
+    }
+
+    /// The armed Rx buffer, back in the CPU's hands once [`Board::stop`] has stopped the DMA.
+    pub fn take_armed(&mut self) -> Option<Box<dyn DmaBuffer>> {
+        self.armed_rx.take()
     }
 
     pub fn is_armed(&self) -> bool {

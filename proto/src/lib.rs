@@ -31,6 +31,7 @@ pub mod pose;
 pub mod radio_frame;
 pub mod regmap;
 pub mod schedule;
+pub mod status;
 pub mod voxel_grid;
 pub mod window;
 

@@ -171,6 +171,17 @@ impl HwsimServe {
         log_tail(&self.log, 30)
     }
 
+    /// Sends one command line to the board's control socket (`fault = { kind = ... }`) and
+    /// returns its answer line.
+    pub fn control(&self, line: &str) -> String {
+        use std::io::Write;
+        let mut stream = std::os::unix::net::UnixStream::connect(self.layout.control_socket()).unwrap();
+        writeln!(stream, "{line}").unwrap();
+        let mut answer = String::new();
+        BufReader::new(stream).read_line(&mut answer).unwrap();
+        answer.trim().to_string()
+    }
+
     /// SIGTERM, then waits up to `timeout` for the exit.
     pub fn terminate(mut self, timeout: Duration) -> ExitStatus {
         let sent = Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status().expect("kill runs");

@@ -36,6 +36,28 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
+/// The latest `<prefix>/status` message, as any subscriber receives it.
+fn receive_status(prefix: &str) -> rascene_proto::status::DaemonStatus {
+    use iceoryx2::prelude::*;
+    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
+    let name: ServiceName = format!("{prefix}/status").as_str().try_into().unwrap();
+    let service = node
+        .service_builder(&name)
+        .publish_subscribe::<[u8]>()
+        .user_header::<rascene_proto::status::DaemonStatus>()
+        .open()
+        .expect("the daemon created <prefix>/status");
+    let subscriber = service.subscriber_builder().create().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(sample) = subscriber.receive().unwrap() {
+            return *sample.user_header();
+        }
+        assert!(Instant::now() < deadline, "no status message within 5 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 #[test]
 fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     let scratch = ScratchDir::new("control");
@@ -59,6 +81,15 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     // The simulated die starts at 45 °C and warms slowly.
     assert!((40.0..60.0).contains(&s.temperature_c.unwrap()), "{s:?}");
     assert!(s.latency_p50_ms > 0.0 && s.processing_p50_ms > 0.0, "{s:?}");
+    // The same figures on `<prefix>/status`, once a second, the latest kept for late subscribers.
+    let message = receive_status(&prefix);
+    assert_eq!((message.magic, message.version), (rascene_proto::status::MAGIC, rascene_proto::status::VERSION));
+    let flags = rascene_proto::status::FLAG_RF_ON
+        | rascene_proto::status::FLAG_RF_REQUESTED
+        | rascene_proto::status::FLAG_SIMULATED;
+    assert_eq!(message.flags, flags, "{message:?}");
+    assert!((message.frames_per_s - 10.0).abs() < 1.0 && message.frames_published > 0, "{message:?}");
+    assert!((40.0..60.0).contains(&message.temperature_c), "{message:?}");
     let (ok, text, _) = rascene(&socket, &["status"]);
     assert!(ok && text.contains("frames/s") && text.contains("RF on") && text.contains("payload: off"), "{text}");
 

@@ -117,14 +117,6 @@ fn after_kill_9_of_the_daemon_the_board_watchdog_turns_rf_off() {
 }
 
 /// Sends one control line to the board and returns its answer.
-fn control(board: &HwsimServe, line: &str) -> String {
-    use std::io::{BufRead, BufReader, Write};
-    let mut stream = std::os::unix::net::UnixStream::connect(board.layout.control_socket()).unwrap();
-    writeln!(stream, "{line}").unwrap();
-    let mut answer = String::new();
-    BufReader::new(stream).read_line(&mut answer).unwrap();
-    answer.trim().to_string()
-}
 
 #[test]
 fn a_fault_injected_into_the_board_process_costs_the_daemon_exactly_one_frame() {
@@ -142,9 +134,9 @@ fn a_fault_injected_into_the_board_process_costs_the_daemon_exactly_one_frame() 
     let subscriber = FrameSubscriber::open(&prefix);
     let mut frames = subscriber.receive(3, RECEIVE_TIMEOUT);
 
-    let refused = control(&board, "fault = { kind = \"no_such_fault\" }");
+    let refused = board.control("fault = { kind = \"no_such_fault\" }");
     assert!(refused.starts_with("error:") && refused.contains("no_such_fault"), "{refused}");
-    assert_eq!(control(&board, "fault = { kind = \"rx_dma_error\", error = \"slave\" }"), "ok");
+    assert_eq!(board.control("fault = { kind = \"rx_dma_error\", error = \"slave\" }"), "ok");
     frames.extend(subscriber.receive(4, RECEIVE_TIMEOUT));
 
     let gaps: Vec<u64> =

@@ -1,0 +1,137 @@
+//! `<prefix>/status`: the daemon's figures once a second (documented in `proto/MESSAGES.md`).
+//!
+//! iceoryx2 publish-subscribe service, payload an empty `[u8]` slice, user header
+//! [`DaemonStatus`] (the same shape as every other output, so the same subscriber code reads
+//! it), plus the event service of the same name. The figures are those of the status line and
+//! of `rascene status` (the control socket): frames/s, latency, drops by cause, board faults,
+//! RF state, temperature, payload counters.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::radio_frame::OutputQos;
+
+/// "RSTA".
+pub const MAGIC: u32 = 0x5253_5441;
+pub const VERSION: u32 = 1;
+
+/// Service name suffix; the full name is `<prefix>/status`.
+pub const STATUS_SERVICE: &str = "status";
+
+/// Flag bits of [`DaemonStatus::flags`].
+pub const FLAG_RF_ON: u64 = 1 << 0;
+/// RF as the control socket last asked (`rf_off` clears it).
+pub const FLAG_RF_REQUESTED: u64 = 1 << 1;
+pub const FLAG_CALIBRATED: u64 = 1 << 2;
+/// The payload stream runs; the `payload_*` fields count.
+pub const FLAG_PAYLOAD: u64 = 1 << 3;
+pub const FLAG_SIMULATED: u64 = 1 << 4;
+
+/// A late subscriber gets the latest status at once (history 1); a few buffered; monitors,
+/// recorders and viewers.
+pub const QOS: OutputQos = OutputQos {
+    history_size: 1,
+    subscriber_max_buffer_size: 4,
+    max_subscribers: 16,
+    max_publishers: 1,
+    max_listeners: 16,
+};
+
+/// The daemon's figures at one instant. 216 bytes, alignment 8, field order fixed.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("rascene::DaemonStatus")]
+pub struct DaemonStatus {
+    /// [`MAGIC`].
+    pub magic: u32,
+    /// [`VERSION`].
+    pub version: u32,
+    /// Status messages since the daemon started, from 0.
+    pub sequence: u64,
+    /// When the figures were taken, CLOCK_REALTIME, ns.
+    pub sys_timestamp_ns: u64,
+    pub frames_published: u64,
+    /// Published radio frames per second over the last second.
+    pub frames_per_s: f64,
+    /// Frame start to publish and processing per frame over the recent frames, ms.
+    pub latency_p50_ms: f64,
+    pub latency_max_ms: f64,
+    pub processing_p50_ms: f64,
+    pub processing_max_ms: f64,
+    /// Drops by cause.
+    pub dropped_processing_behind: u64,
+    pub lost_in_sequence: u64,
+    pub publish_errors: u64,
+    /// Board faults.
+    pub timeouts: u64,
+    pub dma_errors: u64,
+    pub core_errors: u64,
+    pub short_transfers: u64,
+    pub missed_interrupts: u64,
+    pub dma_resets: u64,
+    /// Sivers die temperature, °C; NaN before the first reading.
+    pub temperature_c: f64,
+    /// `FLAG_*` bits.
+    pub flags: u64,
+    /// The payload stream (when [`FLAG_PAYLOAD`]).
+    pub payload_accepted_packets: u64,
+    pub payload_accepted_bytes: u64,
+    pub payload_refused_packets: u64,
+    pub payload_sent_packets: u64,
+    pub payload_sent_bytes: u64,
+    pub payload_resent_packets: u64,
+    pub payload_comm_dma_faults: u64,
+}
+
+impl Default for DaemonStatus {
+    fn default() -> Self {
+        DaemonStatus {
+            magic: MAGIC,
+            version: VERSION,
+            sequence: 0,
+            sys_timestamp_ns: 0,
+            frames_published: 0,
+            frames_per_s: 0.0,
+            latency_p50_ms: 0.0,
+            latency_max_ms: 0.0,
+            processing_p50_ms: 0.0,
+            processing_max_ms: 0.0,
+            dropped_processing_behind: 0,
+            lost_in_sequence: 0,
+            publish_errors: 0,
+            timeouts: 0,
+            dma_errors: 0,
+            core_errors: 0,
+            short_transfers: 0,
+            missed_interrupts: 0,
+            dma_resets: 0,
+            temperature_c: f64::NAN,
+            flags: 0,
+            payload_accepted_packets: 0,
+            payload_accepted_bytes: 0,
+            payload_refused_packets: 0,
+            payload_sent_packets: 0,
+            payload_sent_bytes: 0,
+            payload_resent_packets: 0,
+            payload_comm_dma_faults: 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, offset_of, size_of};
+
+    #[test]
+    fn layout_is_pinned() {
+        assert_eq!((size_of::<DaemonStatus>(), align_of::<DaemonStatus>()), (216, 8));
+        assert_eq!(offset_of!(DaemonStatus, sequence), 8);
+        assert_eq!(offset_of!(DaemonStatus, frames_per_s), 32);
+        assert_eq!(offset_of!(DaemonStatus, dropped_processing_behind), 72);
+        assert_eq!(offset_of!(DaemonStatus, dma_resets), 136);
+        assert_eq!(offset_of!(DaemonStatus, temperature_c), 144);
+        assert_eq!(offset_of!(DaemonStatus, flags), 152);
+        assert_eq!(offset_of!(DaemonStatus, payload_accepted_packets), 160);
+        assert_eq!(offset_of!(DaemonStatus, payload_comm_dma_faults), 208);
+    }
+}
