@@ -48,12 +48,20 @@ fn the_bring_up_script_passes_on_a_healthy_board_and_names_a_broken_chip() {
     ] {
         assert!(text.contains(line), "{line:?} missing:\n{text}");
     }
-    assert!(!board.status().rf_on, "RF off after the bring-up");
+    assert_rf_turned_off_by_the_daemon(&board);
 
     assert_eq!(board.control("fault = { kind = \"corrupt_beam_readback\" }"), "ok");
     let (ok, text) = bringup(&board, "3");
     assert!(!ok, "{text}");
     assert!(text.contains("FAIL beam tables") && text.contains("FAIL Tx->Rx paths: not measured"), "{text}");
     assert!(text.contains("bring-up board: FAIL (2 of 7 checks failed)") && !text.contains("== 3. soak"), "{text}");
-    assert!(!board.status().rf_on);
+    assert_rf_turned_off_by_the_daemon(&board);
+}
+
+/// DIR/status is a snapshot that `hwsim serve` refreshes every few milliseconds, so it may lag the
+/// daemon's exit on a loaded machine; RF must go off, and by the daemon's drop guard (the
+/// watchdog, 500 ms, did not expire).
+fn assert_rf_turned_off_by_the_daemon(board: &HwsimServe) {
+    let (status, _) = board.wait_for_status("RF off after the bring-up", Duration::from_secs(2), |s| !s.rf_on);
+    assert!(!status.watchdog_expired, "the watchdog, not the daemon, turned RF off: {status:?}");
 }
