@@ -14,7 +14,7 @@
 //! scale, is not calibrated).
 
 use std::path::Path;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use rascene_driver::BoardConfig;
 use rascene_proto::calibration::{CalibrationTable, HAS_BACKGROUND, HAS_PAIR_GAINS};
@@ -228,7 +228,7 @@ pub fn run(
     let spectra = capture(config, setup, frames).map_err(|e| e.to_string())?;
     let mut mean = spectra.mean();
     let valid = numerology.valid_subcarriers;
-    let now_ns = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    let now_ns = crate::stats::unix_time_ns();
     match step {
         CalibrationStep::Background => {
             table.background = mean.iter().map(|h| Complex32::new(h.re as f32, h.im as f32)).collect();

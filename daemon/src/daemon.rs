@@ -15,7 +15,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread;
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::Instant;
 
 use crossbeam_channel::{bounded, Receiver, Sender, TryRecvError};
 use rascene_driver::{Board, BoardConfig, CommParts, CommTx, DmaBuffer, DriverError, FrameInfo};
@@ -36,6 +36,7 @@ use crate::pose::{PoseConfig, PoseSource, PoseSourceKind, ServicePoseSource};
 use crate::publisher::{PublishError, RadioFramePublisher};
 use crate::stats::Stats;
 use rascene_proto::calibration::CalibrationTable;
+use rascene_proto::Complex32;
 
 #[derive(Debug, Error)]
 pub enum DaemonError {
@@ -219,7 +220,6 @@ impl Daemon {
         let grid = config.grid.resolve(&numerology)?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
         let mut output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns);
-        output_tables.describe_cirs(config.sensing.schedule, numerology.valid_subcarriers);
         let calibration = match &config.sensing.calibration_file {
             Some(path) => {
                 let table = crate::calibration::load(path, &numerology).map_err(DaemonError::Calibration)?;
@@ -234,18 +234,8 @@ impl Daemon {
             }
             None => None,
         };
-        let mut pipeline = Pipeline::new(
-            &numerology,
-            config.sensing.schedule,
-            &config.geometry(),
-            &waveform,
-            config.sensing.window,
-            grid,
-            calibration.as_ref(),
-        );
-        if config.outputs.cir.enabled {
-            pipeline.keep_pair_cirs();
-        }
+        output_tables.describe_measurement(&numerology, config.sensing.schedule, calibration.as_ref());
+        let pipeline = Pipeline::from_config(config, grid, calibration.as_ref());
 
         if let Some(warning) = config.realtime.lock_memory_if_configured() {
             warn!("{warning}");
@@ -281,8 +271,10 @@ impl Daemon {
             thread::Builder::new()
                 .name("rascene-proc".into())
                 .spawn(move || {
-                    let ports = RadioFramePublisher::new(&prefix, pipeline.cells()).and_then(|p| {
-                        let outputs = output_tables.into_outputs(&prefix)?;
+                    // The outputs first: a subscriber that sees `<prefix>/radio_frame` finds
+                    // every enabled output's service too.
+                    let ports = output_tables.into_outputs(&prefix).and_then(|outputs| {
+                        let p = RadioFramePublisher::new(&prefix, pipeline.cells())?;
                         Ok((p, outputs, pose_plan.open(&prefix, &stats)?))
                     });
                     let (publisher, outputs, pose_source) = match ports {
@@ -465,7 +457,8 @@ impl Drop for Daemon {
     }
 }
 
-fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: bool) -> RadioFrameHeader {
+/// The header fields every radio frame of `pipeline` shares.
+pub(crate) fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: bool) -> RadioFrameHeader {
     let g = pipeline.grid();
     let flags = if simulated { FLAG_SIMULATED } else { 0 } | if calibrated { FLAG_CALIBRATED } else { 0 };
     RadioFrameHeader {
@@ -602,6 +595,41 @@ fn arm(board: &mut Board, rx: Box<dyn DmaBuffer>, burst: &Option<SensingBurst>) 
     board.arm_with_burst(rx, burst.as_ref().map(|b| &*b.buffer)).map_err(|f| f.error.into())
 }
 
+/// What the pipeline reads of one frame.
+pub(crate) struct Measured<'a> {
+    /// The Rx burst.
+    pub rx: &'a [u8],
+    /// The exact X the sensing symbols carried; `None`: the fill pattern.
+    pub sent: Option<&'a [Complex32]>,
+    pub clipped_samples: u32,
+}
+
+/// Processes one frame into a loaned radio-frame sample and publishes it with the raw and
+/// derived outputs; `finish_header` completes the header (the pose) after the DSP. The outer
+/// error: the radio frame did not go out; the inner: a derived output did not. The daemon's
+/// processing thread and `rascene replay --reprocess` both go through here.
+pub(crate) fn process_and_publish(
+    pipeline: &mut Pipeline,
+    publisher: &RadioFramePublisher,
+    outputs: &mut Outputs,
+    header: RadioFrameHeader,
+    measured: Measured,
+    finish_header: impl FnOnce(&mut RadioFrameHeader),
+) -> Result<Result<(), PublishError>, PublishError> {
+    publisher.publish(header, |cells, h| {
+        let s = pipeline.process_sent(measured.rx, measured.sent, cells);
+        h.peak = s.peak;
+        h.noise_floor = s.noise_floor;
+        finish_header(h);
+        // SAFETY: `Pipeline::process` writes every cell (its contract, checked by its
+        // tests), and `MaybeUninit<f32>` has the layout of `f32`.
+        let cells = unsafe { std::slice::from_raw_parts(cells.as_ptr().cast::<f32>(), cells.len()) };
+        let raw = outputs.publish_raw(h, measured.rx, measured.sent, measured.clipped_samples);
+        // The outputs read the radio frame where it lies, in the loaned sample, before it is sent.
+        raw.and(outputs.publish(cells, h, pipeline.pair_cirs()))
+    })
+}
+
 #[allow(clippy::too_many_arguments)]
 fn processing_loop(
     mut pipeline: Pipeline,
@@ -626,6 +654,10 @@ fn processing_loop(
             template.flags |= FLAG_CALIBRATED;
             stats.calibrated.store(true, Ordering::Relaxed);
             info!("calibration reloaded (Tx->Rx delay {:.3} ns)", table.tx_rx_delay_s * 1e9);
+            if let Err(e) = outputs.publish_calibration(&table, job.info.frame_counter) {
+                stats.publish_errors.fetch_add(1, Ordering::Relaxed);
+                warn!("{e}");
+            }
         }
         let started = Instant::now();
         let Job { buffer, info, burst } = job;
@@ -644,10 +676,9 @@ fn processing_loop(
         if burst.is_some() {
             header.flags |= FLAG_PAYLOAD;
         }
-        let result = publisher.publish(header, |cells, h| {
-            let s = pipeline.process_sent(buffer.as_slice(), burst.as_ref().map(|b| b.sent.as_slice()), cells);
-            h.peak = s.peak;
-            h.noise_floor = s.noise_floor;
+        let sent = burst.as_ref().map(|b| b.sent.as_slice());
+        let measured = Measured { rx: buffer.as_slice(), sent, clipped_samples: info.clipped_samples };
+        let result = process_and_publish(&mut pipeline, &publisher, &mut outputs, header, measured, |h| {
             // Looked up after the DSP, the latest moment before the outputs need it: a tracker's
             // pose of this frame's time has had the acquisition and processing time to arrive.
             if let Some(source) = pose_source.as_mut() {
@@ -666,11 +697,6 @@ fn processing_loop(
                     stats.poses_rejected.store(c.rejected(), Ordering::Relaxed);
                 }
             }
-            // SAFETY: `Pipeline::process` writes every cell (its contract, checked by its
-            // tests), and `MaybeUninit<f32>` has the layout of `f32`.
-            let cells = unsafe { std::slice::from_raw_parts(cells.as_ptr().cast::<f32>(), cells.len()) };
-            // The outputs read the radio frame where it lies, in the loaned sample, before it is sent.
-            outputs.publish(cells, h, pipeline.pair_cirs())
         });
         // The buffers go back before anything else can fail.
         if let (Some(burst), Some(back)) = (burst, bursts_back.as_ref()) {
@@ -693,7 +719,7 @@ fn processing_loop(
             }
         }
         let processing_us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
-        let now_ns = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
+        let now_ns = crate::stats::unix_time_ns();
         let latency_us = (now_ns.saturating_sub(info.sys_timestamp_ns) / 1000).min(u32::MAX as u64) as u32;
         stats.record_frame(latency_us, processing_us);
         published += 1;

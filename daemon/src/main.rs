@@ -372,9 +372,7 @@ async fn supervise(daemon: &Daemon, prefix: &str) {
                 // The watchdog is fed only while frames keep being published: a daemon that
                 // stalls is restarted by systemd (its FPGA watchdog has turned RF off already).
                 if let Some(publisher) = &status_publisher {
-                    let now_ns = std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .map_or(0, |d| d.as_nanos() as u64);
+                    let now_ns = rascened::stats::unix_time_ns();
                     let message = control.status().to_message(status_sequence, now_ns);
                     status_sequence += 1;
                     if let Err(e) = publisher.publish(message, |_, _| ()) {

@@ -8,6 +8,7 @@ use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::schedule::FrameSchedule;
 
+use crate::config::DaemonConfig;
 use crate::dsp::beamformer::{Beamformer, FrameStatistics, VirtualArray};
 use crate::dsp::cir::CirExtractor;
 use crate::dsp::grid::Grid;
@@ -69,6 +70,26 @@ impl Pipeline {
             keep_pair_cirs: false,
         };
         Pipeline { grid, cir, cir_setup, beamformer, virtual_cir }
+    }
+
+    /// The pipeline of `config` on `grid` (`config.grid` resolved), keeping the pairs' CIRs
+    /// when `[outputs.cir]` publishes them.
+    pub fn from_config(config: &DaemonConfig, grid: Grid, calibration: Option<&CalibrationTable>) -> Self {
+        let numerology = &config.numerology;
+        let waveform = SensingWaveform::fill_pattern(numerology);
+        let mut pipeline = Pipeline::new(
+            numerology,
+            config.sensing.schedule,
+            &config.geometry(),
+            &waveform,
+            config.sensing.window,
+            grid,
+            calibration,
+        );
+        if config.outputs.cir.enabled {
+            pipeline.keep_pair_cirs();
+        }
+        pipeline
     }
 
     /// Rebuilds the CIR extraction with `calibration` (a reload: allocates, takes a few ms, and

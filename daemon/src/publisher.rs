@@ -106,6 +106,15 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + Default + ZeroCopySend + 'sta
         &self.service
     }
 
+    /// Connects subscribers that arrived since the last sample and hands them the history: a
+    /// service published rarely (the calibration) would otherwise leave a late subscriber
+    /// without its history until the next sample.
+    pub fn connect_new_subscribers(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        // A failed connection is retried at the next call or sample.
+        let _ = self.publisher.update_connections();
+    }
+
     /// Loans a sample of `max_len` values, lets `fill` write every value and finish the
     /// header, sends it and notifies listeners. Returns what `fill` returned.
     pub fn publish<R>(

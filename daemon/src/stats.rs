@@ -201,3 +201,8 @@ impl StatsSnapshot {
         )
     }
 }
+
+/// CLOCK_REALTIME, ns since the Unix epoch (0 for a clock set before 1970).
+pub fn unix_time_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}

@@ -27,6 +27,16 @@ pub const HAS_PAIR_GAINS: u32 = 1 << 1;
 /// Bytes before the arrays.
 pub const HEADER_BYTES: usize = 128;
 
+fn encoded_len(pair_gains: usize, background_values: usize) -> usize {
+    HEADER_BYTES + 8 * (pair_gains + background_values) + 4
+}
+
+/// The largest calibration file for `valid_subcarriers` and `pairs`: with pair gains and a
+/// background.
+pub fn max_file_bytes(valid_subcarriers: usize, pairs: usize) -> usize {
+    encoded_len(pairs, pairs * valid_subcarriers)
+}
+
 /// One calibration, as stored.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrationTable {
@@ -159,7 +169,7 @@ impl CalibrationTable {
     }
 
     fn encoded_len(&self) -> usize {
-        HEADER_BYTES + 8 * (self.pair_gain.len() + self.background.len()) + 4
+        encoded_len(self.pair_gain.len(), self.background.len())
     }
 
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, CalibrationFileError> {

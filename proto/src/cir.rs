@@ -22,41 +22,43 @@ pub const VERSION: u32 = 1;
 /// Service name suffix; the full name is `<prefix>/cir`.
 pub const CIR_SERVICE: &str = "cir";
 
-/// The header of every CIR sample. 128 bytes, alignment 8, field order fixed. Bytes 8..96
-/// (sequence to orientation) are the radio frame's, at the same offsets.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rascene::CirHeader")]
-pub struct CirHeader {
-    /// [`MAGIC`].
-    pub magic: u32,
-    /// [`VERSION`].
-    pub version: u32,
-    /// The radio frame's `sequence` (board frame counter).
-    pub sequence: u64,
-    /// Frame start, board clock, ns.
-    pub hw_timestamp_ns: u64,
-    /// Frame start, CLOCK_REALTIME, ns.
-    pub sys_timestamp_ns: u64,
-    /// The radio frame's `FLAG_*` bits.
-    pub flags: u64,
-    /// Sensor position in the world frame, m.
-    pub position_m: [f64; 3],
-    /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
-    pub orientation_xyzw: [f64; 4],
-    /// [pairs, n_range]: pair p = tx * 16 + rx; complex value (p, r) at payload
-    /// [2 (p n_range + r)] (re) and [2 (p n_range + r) + 1] (im).
-    pub dims: [u32; 2],
-    /// pairs * n_range complex values (the payload holds twice as many f32).
-    pub number_of_elements: u32,
-    /// Centre of range bin r: range_start_m + r * range_step_m (the radio frame's range axis).
-    pub range_start_m: f32,
-    pub range_step_m: f32,
-    /// 0: one-hot (each pair measured in its own symbol), 1: Hadamard-coded and decoded.
-    pub schedule: u32,
-    /// Valid subcarriers V the CIR is normalised by.
-    pub valid_subcarriers: u32,
-    pub reserved: u32,
+crate::described_struct! {
+    /// The header of every CIR sample. 128 bytes, alignment 8, field order fixed. Bytes 8..96
+    /// (sequence to orientation) are the radio frame's, at the same offsets.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+    #[type_name("rascene::CirHeader")]
+    pub struct CirHeader {
+        /// [`MAGIC`].
+        pub magic: u32,
+        /// [`VERSION`].
+        pub version: u32,
+        /// The radio frame's `sequence` (board frame counter).
+        pub sequence: u64,
+        /// Frame start, board clock, ns.
+        pub hw_timestamp_ns: u64,
+        /// Frame start, CLOCK_REALTIME, ns.
+        pub sys_timestamp_ns: u64,
+        /// The radio frame's `FLAG_*` bits.
+        pub flags: u64,
+        /// Sensor position in the world frame, m.
+        pub position_m: [f64; 3],
+        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
+        pub orientation_xyzw: [f64; 4],
+        /// [pairs, n_range]: pair p = tx * 16 + rx; complex value (p, r) at payload
+        /// [2 (p n_range + r)] (re) and [2 (p n_range + r) + 1] (im).
+        pub dims: [u32; 2],
+        /// pairs * n_range complex values (the payload holds twice as many f32).
+        pub number_of_elements: u32,
+        /// Centre of range bin r: range_start_m + r * range_step_m (the radio frame's range axis).
+        pub range_start_m: f32,
+        pub range_step_m: f32,
+        /// 0: one-hot (each pair measured in its own symbol), 1: Hadamard-coded and decoded.
+        pub schedule: u32,
+        /// Valid subcarriers V the CIR is normalised by.
+        pub valid_subcarriers: u32,
+        pub reserved: u32,
+    }
 }
 
 impl Default for CirHeader {

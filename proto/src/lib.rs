@@ -13,8 +13,10 @@
 //! - [`regmap`]: the FPGA register map (the contract with the bitstream, see `REGISTER_MAP.md`)
 //!   and the Sivers transceiver's SPI framing;
 //! - [`calibration`]: the calibration file `rascened calibrate` writes (see `CALIBRATION.md`);
-//! - [`radio_frame`], [`voxel_grid`], [`points`], [`window`], [`cir`]: the shared-memory messages the daemon
-//!   publishes, and [`pose`]: the stamped sensor pose it reads (see `MESSAGES.md`).
+//! - [`radio_frame`], [`voxel_grid`], [`points`], [`window`], [`cir`], [`raw`], [`status`]: the
+//!   shared-memory messages the daemon publishes, and [`pose`]: the stamped sensor pose it reads
+//!   (see `MESSAGES.md`); [`layout`]: their field tables, the schemas of recordings
+//!   (`RECORDING.md`).
 //!
 //! The simulator (`rascene-hwsim`) implements these contracts; the driver and daemon use them.
 //! Neither sees the other's code.
@@ -23,12 +25,14 @@ pub mod calibration;
 pub mod cir;
 pub mod error;
 pub mod geometry;
+pub mod layout;
 pub mod modulation;
 pub mod numerology;
 pub mod payload;
 pub mod points;
 pub mod pose;
 pub mod radio_frame;
+pub mod raw;
 pub mod regmap;
 pub mod schedule;
 pub mod status;

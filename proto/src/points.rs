@@ -16,53 +16,57 @@ pub const VERSION: u32 = 1;
 /// Service name suffix; the full name is `<prefix>/points`.
 pub const POINTS_SERVICE: &str = "points";
 
-/// One detection. 28 bytes, alignment 4, field order fixed.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("rascene::Point")]
-pub struct Point {
-    /// Sensor-frame position (x right, y boresight, z up), m.
-    pub x_m: f32,
-    pub y_m: f32,
-    pub z_m: f32,
-    /// The radio frame's magnitude at the detected cell (same unit, linear amplitude).
-    pub intensity: f32,
-    /// Range, m, and direction, deg, of the detection (interpolated between cells).
-    pub range_m: f32,
-    pub azimuth_deg: f32,
-    pub elevation_deg: f32,
+crate::described_struct! {
+    /// One detection. 28 bytes, alignment 4, field order fixed.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+    #[type_name("rascene::Point")]
+    pub struct Point {
+        /// Sensor-frame position (x right, y boresight, z up), m.
+        pub x_m: f32,
+        pub y_m: f32,
+        pub z_m: f32,
+        /// The radio frame's magnitude at the detected cell (same unit, linear amplitude).
+        pub intensity: f32,
+        /// Range, m, and direction, deg, of the detection (interpolated between cells).
+        pub range_m: f32,
+        pub azimuth_deg: f32,
+        pub elevation_deg: f32,
+    }
 }
 
-/// The header of every point cloud. 112 bytes, alignment 8, field order fixed. Bytes 8..96
-/// (sequence to orientation) are the radio frame's, at the same offsets.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rascene::PointsHeader")]
-pub struct PointsHeader {
-    /// [`MAGIC`].
-    pub magic: u32,
-    /// [`VERSION`].
-    pub version: u32,
-    /// The radio frame's `sequence` (board frame counter).
-    pub sequence: u64,
-    /// Frame start, board clock, ns.
-    pub hw_timestamp_ns: u64,
-    /// Frame start, CLOCK_REALTIME, ns.
-    pub sys_timestamp_ns: u64,
-    /// The radio frame's `FLAG_*` bits.
-    pub flags: u64,
-    /// Sensor position in the world frame, m.
-    pub position_m: [f64; 3],
-    /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
-    pub orientation_xyzw: [f64; 4],
-    /// Points in the payload.
-    pub number_of_elements: u32,
-    /// Detections of the frame before the `max_points` limit kept the strongest.
-    pub detections: u32,
-    /// CFAR threshold above the local noise power, dB.
-    pub threshold_db: f32,
-    /// Cells nearer than this are not searched (the Tx->Rx leakage zone), m.
-    pub min_range_m: f32,
+crate::described_struct! {
+    /// The header of every point cloud. 112 bytes, alignment 8, field order fixed. Bytes 8..96
+    /// (sequence to orientation) are the radio frame's, at the same offsets.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+    #[type_name("rascene::PointsHeader")]
+    pub struct PointsHeader {
+        /// [`MAGIC`].
+        pub magic: u32,
+        /// [`VERSION`].
+        pub version: u32,
+        /// The radio frame's `sequence` (board frame counter).
+        pub sequence: u64,
+        /// Frame start, board clock, ns.
+        pub hw_timestamp_ns: u64,
+        /// Frame start, CLOCK_REALTIME, ns.
+        pub sys_timestamp_ns: u64,
+        /// The radio frame's `FLAG_*` bits.
+        pub flags: u64,
+        /// Sensor position in the world frame, m.
+        pub position_m: [f64; 3],
+        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
+        pub orientation_xyzw: [f64; 4],
+        /// Points in the payload.
+        pub number_of_elements: u32,
+        /// Detections of the frame before the `max_points` limit kept the strongest.
+        pub detections: u32,
+        /// CFAR threshold above the local noise power, dB.
+        pub threshold_db: f32,
+        /// Cells nearer than this are not searched (the Tx->Rx leakage zone), m.
+        pub min_range_m: f32,
+    }
 }
 
 impl Default for PointsHeader {

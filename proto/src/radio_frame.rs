@@ -63,44 +63,46 @@ pub fn service_name(prefix: &str, suffix: &str) -> String {
     format!("{prefix}/{suffix}")
 }
 
-/// The header of every radio frame. 144 bytes, alignment 8, field order fixed.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rascene::RadioFrameHeader")]
-pub struct RadioFrameHeader {
-    /// [`MAGIC`].
-    pub magic: u32,
-    /// [`VERSION`].
-    pub version: u32,
-    /// Board frame counter; a gap means frames were lost.
-    pub sequence: u64,
-    /// Frame start, board clock, ns.
-    pub hw_timestamp_ns: u64,
-    /// Frame start, CLOCK_REALTIME, ns.
-    pub sys_timestamp_ns: u64,
-    /// `FLAG_*` bits.
-    pub flags: u64,
-    /// Sensor position in the world frame, m.
-    pub position_m: [f64; 3],
-    /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
-    pub orientation_xyzw: [f64; 4],
-    /// [n_range, n_elevation, n_azimuth]; payload index (r * n_el + e) * n_az + a.
-    pub dims: [u32; 3],
-    /// n_range * n_elevation * n_azimuth.
-    pub number_of_elements: u32,
-    /// Centre of range cell r: range_start_m + r * range_step_m.
-    pub range_start_m: f32,
-    pub range_step_m: f32,
-    /// Centre of azimuth cell a: azimuth_start_deg + a * azimuth_step_deg.
-    pub azimuth_start_deg: f32,
-    pub azimuth_step_deg: f32,
-    /// Centre of elevation cell e: elevation_start_deg + e * elevation_step_deg.
-    pub elevation_start_deg: f32,
-    pub elevation_step_deg: f32,
-    /// Median cell magnitude of the frame: a robust noise-floor estimate, same unit as the payload.
-    pub noise_floor: f32,
-    /// Largest cell magnitude of the frame.
-    pub peak: f32,
+crate::described_struct! {
+    /// The header of every radio frame. 144 bytes, alignment 8, field order fixed.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+    #[type_name("rascene::RadioFrameHeader")]
+    pub struct RadioFrameHeader {
+        /// [`MAGIC`].
+        pub magic: u32,
+        /// [`VERSION`].
+        pub version: u32,
+        /// Board frame counter; a gap means frames were lost.
+        pub sequence: u64,
+        /// Frame start, board clock, ns.
+        pub hw_timestamp_ns: u64,
+        /// Frame start, CLOCK_REALTIME, ns.
+        pub sys_timestamp_ns: u64,
+        /// `FLAG_*` bits.
+        pub flags: u64,
+        /// Sensor position in the world frame, m.
+        pub position_m: [f64; 3],
+        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
+        pub orientation_xyzw: [f64; 4],
+        /// [n_range, n_elevation, n_azimuth]; payload index (r * n_el + e) * n_az + a.
+        pub dims: [u32; 3],
+        /// n_range * n_elevation * n_azimuth.
+        pub number_of_elements: u32,
+        /// Centre of range cell r: range_start_m + r * range_step_m.
+        pub range_start_m: f32,
+        pub range_step_m: f32,
+        /// Centre of azimuth cell a: azimuth_start_deg + a * azimuth_step_deg.
+        pub azimuth_start_deg: f32,
+        pub azimuth_step_deg: f32,
+        /// Centre of elevation cell e: elevation_start_deg + e * elevation_step_deg.
+        pub elevation_start_deg: f32,
+        pub elevation_step_deg: f32,
+        /// Median cell magnitude of the frame: a robust noise-floor estimate, same unit as the payload.
+        pub noise_floor: f32,
+        /// Largest cell magnitude of the frame.
+        pub peak: f32,
+    }
 }
 
 impl Default for RadioFrameHeader {

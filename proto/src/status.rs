@@ -36,50 +36,52 @@ pub const QOS: OutputQos = OutputQos {
     max_listeners: 16,
 };
 
-/// The daemon's figures at one instant. 216 bytes, alignment 8, field order fixed.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rascene::DaemonStatus")]
-pub struct DaemonStatus {
-    /// [`MAGIC`].
-    pub magic: u32,
-    /// [`VERSION`].
-    pub version: u32,
-    /// Status messages since the daemon started, from 0.
-    pub sequence: u64,
-    /// When the figures were taken, CLOCK_REALTIME, ns.
-    pub sys_timestamp_ns: u64,
-    pub frames_published: u64,
-    /// Published radio frames per second over the last second.
-    pub frames_per_s: f64,
-    /// Frame start to publish and processing per frame over the recent frames, ms.
-    pub latency_p50_ms: f64,
-    pub latency_max_ms: f64,
-    pub processing_p50_ms: f64,
-    pub processing_max_ms: f64,
-    /// Drops by cause.
-    pub dropped_processing_behind: u64,
-    pub lost_in_sequence: u64,
-    pub publish_errors: u64,
-    /// Board faults.
-    pub timeouts: u64,
-    pub dma_errors: u64,
-    pub core_errors: u64,
-    pub short_transfers: u64,
-    pub missed_interrupts: u64,
-    pub dma_resets: u64,
-    /// Sivers die temperature, °C; NaN before the first reading.
-    pub temperature_c: f64,
-    /// `FLAG_*` bits.
-    pub flags: u64,
-    /// The payload stream (when [`FLAG_PAYLOAD`]).
-    pub payload_accepted_packets: u64,
-    pub payload_accepted_bytes: u64,
-    pub payload_refused_packets: u64,
-    pub payload_sent_packets: u64,
-    pub payload_sent_bytes: u64,
-    pub payload_resent_packets: u64,
-    pub payload_comm_dma_faults: u64,
+crate::described_struct! {
+    /// The daemon's figures at one instant. 216 bytes, alignment 8, field order fixed.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+    #[type_name("rascene::DaemonStatus")]
+    pub struct DaemonStatus {
+        /// [`MAGIC`].
+        pub magic: u32,
+        /// [`VERSION`].
+        pub version: u32,
+        /// Status messages since the daemon started, from 0.
+        pub sequence: u64,
+        /// When the figures were taken, CLOCK_REALTIME, ns.
+        pub sys_timestamp_ns: u64,
+        pub frames_published: u64,
+        /// Published radio frames per second over the last second.
+        pub frames_per_s: f64,
+        /// Frame start to publish and processing per frame over the recent frames, ms.
+        pub latency_p50_ms: f64,
+        pub latency_max_ms: f64,
+        pub processing_p50_ms: f64,
+        pub processing_max_ms: f64,
+        /// Drops by cause.
+        pub dropped_processing_behind: u64,
+        pub lost_in_sequence: u64,
+        pub publish_errors: u64,
+        /// Board faults.
+        pub timeouts: u64,
+        pub dma_errors: u64,
+        pub core_errors: u64,
+        pub short_transfers: u64,
+        pub missed_interrupts: u64,
+        pub dma_resets: u64,
+        /// Sivers die temperature, °C; NaN before the first reading.
+        pub temperature_c: f64,
+        /// `FLAG_*` bits.
+        pub flags: u64,
+        /// The payload stream (when [`FLAG_PAYLOAD`]).
+        pub payload_accepted_packets: u64,
+        pub payload_accepted_bytes: u64,
+        pub payload_refused_packets: u64,
+        pub payload_sent_packets: u64,
+        pub payload_sent_bytes: u64,
+        pub payload_resent_packets: u64,
+        pub payload_comm_dma_faults: u64,
+    }
 }
 
 impl Default for DaemonStatus {

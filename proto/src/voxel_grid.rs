@@ -16,37 +16,39 @@ pub const VERSION: u32 = 1;
 /// Service name suffix; the full name is `<prefix>/voxel_grid`.
 pub const VOXEL_GRID_SERVICE: &str = "voxel_grid";
 
-/// The header of every voxel grid. 128 bytes, alignment 8, field order fixed. Bytes 8..96
-/// (sequence to orientation) are the radio frame's, at the same offsets.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rascene::VoxelGridHeader")]
-pub struct VoxelGridHeader {
-    /// [`MAGIC`].
-    pub magic: u32,
-    /// [`VERSION`].
-    pub version: u32,
-    /// The radio frame's `sequence` (board frame counter).
-    pub sequence: u64,
-    /// Frame start, board clock, ns.
-    pub hw_timestamp_ns: u64,
-    /// Frame start, CLOCK_REALTIME, ns.
-    pub sys_timestamp_ns: u64,
-    /// The radio frame's `FLAG_*` bits.
-    pub flags: u64,
-    /// Sensor position in the world frame, m.
-    pub position_m: [f64; 3],
-    /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
-    pub orientation_xyzw: [f64; 4],
-    /// [n_x, n_y, n_z]; payload index (ix * n_y + iy) * n_z + iz.
-    pub dims: [u32; 3],
-    /// n_x * n_y * n_z.
-    pub number_of_elements: u32,
-    /// Sensor-frame corner of voxel (0, 0, 0) (its smallest x, y, z), m.
-    pub origin_m: [f32; 3],
-    /// Edge of the cubic voxels, m. Voxel (ix, iy, iz) has its centre at
-    /// origin_m + (i + 0.5) * voxel_m on each axis.
-    pub voxel_m: f32,
+crate::described_struct! {
+    /// The header of every voxel grid. 128 bytes, alignment 8, field order fixed. Bytes 8..96
+    /// (sequence to orientation) are the radio frame's, at the same offsets.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+    #[type_name("rascene::VoxelGridHeader")]
+    pub struct VoxelGridHeader {
+        /// [`MAGIC`].
+        pub magic: u32,
+        /// [`VERSION`].
+        pub version: u32,
+        /// The radio frame's `sequence` (board frame counter).
+        pub sequence: u64,
+        /// Frame start, board clock, ns.
+        pub hw_timestamp_ns: u64,
+        /// Frame start, CLOCK_REALTIME, ns.
+        pub sys_timestamp_ns: u64,
+        /// The radio frame's `FLAG_*` bits.
+        pub flags: u64,
+        /// Sensor position in the world frame, m.
+        pub position_m: [f64; 3],
+        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
+        pub orientation_xyzw: [f64; 4],
+        /// [n_x, n_y, n_z]; payload index (ix * n_y + iy) * n_z + iz.
+        pub dims: [u32; 3],
+        /// n_x * n_y * n_z.
+        pub number_of_elements: u32,
+        /// Sensor-frame corner of voxel (0, 0, 0) (its smallest x, y, z), m.
+        pub origin_m: [f32; 3],
+        /// Edge of the cubic voxels, m. Voxel (ix, iy, iz) has its centre at
+        /// origin_m + (i + 0.5) * voxel_m on each axis.
+        pub voxel_m: f32,
+    }
 }
 
 impl Default for VoxelGridHeader {

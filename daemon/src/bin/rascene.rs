@@ -1,5 +1,6 @@
 //! `rascene`: talks to a running `rascened` over its control socket (`[control]`,
-//! `daemon/src/control.rs`): its status, and a few safe commands.
+//! `daemon/src/control.rs`): its status, and a few safe commands; records its services to MCAP
+//! and replays recordings (`daemon/src/recording.rs`, `proto/RECORDING.md`).
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -8,8 +9,11 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use rascened::config::DaemonConfig;
 use rascened::control::{ControlConfig, Reply, StatusReport};
 use rascened::local_socket::user_runtime_dir;
+use rascened::quicklook::{render_png, QuicklookOptions};
+use rascened::recording::{self, CalibrationChoice, FramePick, RecordOptions, ReplayOptions, ReplayRate, Reprocess};
 
 /// Status and control of a running rascened.
 #[derive(Parser, Debug)]
@@ -40,6 +44,80 @@ enum Command {
     RfOn,
     /// Read `[sensing] calibration_file` again and apply it from the next frame.
     ReloadCalibration,
+    /// Record the daemon's services (radio frames, voxel grids, points, CIRs, status; with --raw
+    /// the raw frames and calibration) to an MCAP file with zstd chunks, plus Foxglove channels.
+    /// Stops after --frames or --seconds, or on Ctrl-C.
+    Record {
+        /// The MCAP file to write.
+        #[arg(long, short, value_name = "FILE")]
+        output: PathBuf,
+        /// Also the raw Rx bursts with their exact X and the calibration in effect, for bit-exact
+        /// reprocessing (needs the daemon's `[outputs.raw] enabled = true`; about 11 MB/s).
+        #[arg(long)]
+        raw: bool,
+        /// Stop after this many radio frames.
+        #[arg(long, value_name = "N")]
+        frames: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long, value_name = "S")]
+        seconds: Option<f64>,
+        /// Strongest cells per frame on the Foxglove point cloud (those 15 dB over the noise floor).
+        #[arg(long, value_name = "N", default_value_t = 512)]
+        cloud_cells: usize,
+    },
+    /// Publish a recording on the services it was recorded from (under --prefix), at the recorded
+    /// pace or as fast as possible; with --reprocess, make the radio frames and outputs anew from
+    /// its raw frames through the pipeline of --config.
+    Replay {
+        /// The MCAP file `rascene record` wrote.
+        input: PathBuf,
+        /// Publish as fast as possible instead of at the recorded pace.
+        #[arg(long)]
+        max_rate: bool,
+        /// Reprocess the raw frames (a recording made with --raw).
+        #[arg(long)]
+        reprocess: bool,
+        /// The daemon configuration whose pipeline reprocesses (default: the built-in defaults,
+        /// as `rascened --sim` without --config).
+        #[arg(long, value_name = "FILE", requires = "reprocess")]
+        config: Option<PathBuf>,
+        /// The calibration reprocessed frames get: each frame's recorded one, the
+        /// configuration's `[sensing] calibration_file`, or none.
+        #[arg(long, value_enum, default_value = "recorded", requires = "reprocess")]
+        calibration: CalibrationArg,
+    },
+    /// Render a radio frame to PNG: range-azimuth heatmap (largest over elevation, dB), a top-down
+    /// view of the detections, the frame's metadata in the title. From the live daemon (its next
+    /// frame), or from a recording with --input.
+    Quicklook {
+        /// The PNG file to write.
+        #[arg(long, short, value_name = "FILE")]
+        output: PathBuf,
+        /// A recording (`rascene record`) instead of the live service.
+        #[arg(long, value_name = "FILE")]
+        input: Option<PathBuf>,
+        /// With --input: the recording's k-th radio frame, from 0.
+        #[arg(long, value_name = "K", requires = "input", conflicts_with = "sequence")]
+        frame: Option<u64>,
+        /// With --input: the radio frame of this sequence number.
+        #[arg(long, value_name = "N", requires = "input")]
+        sequence: Option<u64>,
+        /// Picture size in pixels (at least 640 x 360).
+        #[arg(long, value_name = "W", default_value_t = 1400)]
+        width: u32,
+        #[arg(long, value_name = "H", default_value_t = 700)]
+        height: u32,
+        /// Colour scale depth below the frame's peak, dB.
+        #[arg(long, value_name = "DB", default_value_t = 40.0)]
+        dynamic_range_db: f32,
+    },
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum CalibrationArg {
+    Recorded,
+    Configured,
+    None,
 }
 
 fn default_socket(prefix: &str) -> PathBuf {
@@ -106,14 +184,112 @@ fn print_status(s: &StatusReport) {
     }
 }
 
+fn record(prefix: &str, command: &Command) -> Result<(), String> {
+    let Command::Record { output, raw, frames, seconds, cloud_cells } = command else { unreachable!() };
+    let mut options = RecordOptions::new(prefix, output);
+    options.raw = *raw;
+    options.frames = *frames;
+    options.cloud_cells = *cloud_cells;
+    if let Some(s) = seconds {
+        options.duration = Some(Duration::try_from_secs_f64(*s).map_err(|_| format!("--seconds {s}: must be >= 0"))?);
+    }
+    let summary = recording::record(&options).map_err(|e| e.to_string())?;
+    println!(
+        "{}: {} radio frames in {:.1} s ({} lost), {:.1} MB",
+        output.display(),
+        summary.frames,
+        summary.seconds,
+        summary.frames_lost,
+        summary.bytes as f64 / 1e6
+    );
+    for (topic, count) in &summary.messages {
+        println!("  {topic}: {count} messages");
+    }
+    Ok(())
+}
+
+fn replay(prefix: &str, command: &Command) -> Result<(), String> {
+    let Command::Replay { input, max_rate, reprocess, config, calibration } = command else { unreachable!() };
+    let reprocess = match (reprocess, config) {
+        (false, _) => None,
+        (true, config) => Some(Reprocess {
+            config: match config {
+                Some(path) => DaemonConfig::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?,
+                None => DaemonConfig::default(),
+            },
+            calibration: match calibration {
+                CalibrationArg::Recorded => CalibrationChoice::Recorded,
+                CalibrationArg::Configured => CalibrationChoice::Configured,
+                CalibrationArg::None => CalibrationChoice::Uncalibrated,
+            },
+        }),
+    };
+    let options = ReplayOptions {
+        input: input.clone(),
+        prefix: prefix.to_string(),
+        rate: if *max_rate { ReplayRate::Max } else { ReplayRate::Recorded },
+        reprocess,
+    };
+    let summary = recording::replay(&options).map_err(|e| e.to_string())?;
+    println!("{}: replayed in {:.1} s", input.display(), summary.seconds);
+    if options.reprocess.is_some() {
+        println!("  {} frames reprocessed into {}", summary.reprocessed, summary.reprocessed_into.join(", "));
+    }
+    for (service, count) in &summary.published {
+        println!("  {service}: {count} published");
+    }
+    Ok(())
+}
+
+fn quicklook(prefix: &str, command: &Command) -> Result<(), String> {
+    let Command::Quicklook { output, input, frame, sequence, width, height, dynamic_range_db } = command else {
+        unreachable!()
+    };
+    let picked = match input {
+        Some(path) => {
+            let pick = match (frame, sequence) {
+                (_, Some(s)) => FramePick::Sequence(*s),
+                (k, None) => FramePick::Index(k.unwrap_or(0)),
+            };
+            recording::frame_from_recording(path, pick)
+        }
+        None => recording::frame_from_service(prefix, Duration::from_secs(5)),
+    }
+    .map_err(|e| e.to_string())?;
+    let options =
+        QuicklookOptions { width: *width, height: *height, dynamic_range_db: *dynamic_range_db, ..Default::default() };
+    let png =
+        render_png(&picked.header, &picked.cells, picked.points.as_deref(), &options).map_err(|e| e.to_string())?;
+    std::fs::write(output, png).map_err(|e| format!("{}: {e}", output.display()))?;
+    println!("{}: radio frame {}", output.display(), picked.header.sequence);
+    Ok(())
+}
+
 fn main() -> ExitCode {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
+    let local = match &cli.command {
+        Command::Record { .. } => Some(record(&cli.prefix, &cli.command)),
+        Command::Replay { .. } => Some(replay(&cli.prefix, &cli.command)),
+        Command::Quicklook { .. } => Some(quicklook(&cli.prefix, &cli.command)),
+        _ => None,
+    };
+    if let Some(result) = local {
+        return match result {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("rascene: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let socket = cli.socket.clone().unwrap_or_else(|| default_socket(&cli.prefix));
     let command = match &cli.command {
         Command::Status { .. } => "status",
         Command::RfOff => "rf_off",
         Command::RfOn => "rf_on",
         Command::ReloadCalibration => "reload_calibration",
+        Command::Record { .. } | Command::Replay { .. } | Command::Quicklook { .. } => unreachable!("handled above"),
     };
     let reply = match request(&socket, command) {
         Ok(reply) => reply,

@@ -2,8 +2,10 @@
 
 use rascene_proto::error::check_range;
 use rascene_proto::numerology::OfdmNumerology;
+use rascene_proto::radio_frame::RadioFrameHeader;
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 /// Grid configuration (`[grid]` in the config file).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,7 +125,73 @@ impl GridConfig {
     }
 }
 
+/// Why a radio frame header describes no grid the daemon could have published.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum HeaderGridError {
+    #[error("radio frame dims {dims:?} ([n_range, n_elevation, n_azimuth]) hold no cell")]
+    EmptyAxis { dims: [u32; 3] },
+    #[error("radio frame dims {dims:?} hold {cells} cells; accepted: at most {MAX_CELLS}")]
+    TooManyCells { dims: [u32; 3], cells: usize },
+    #[error("radio frame {axis} axis: start {start}, step {step}; accepted: finite, step > 0")]
+    BadAxis { axis: &'static str, start: f32, step: f32 },
+    #[error(
+        "radio frame range_start_m = {start_m} m is not a whole number (>= 0) of range_step_m = {step_m} m: \
+         the daemon's range cells are CIR bins counted from 0 m"
+    )]
+    RangeStartOffBins { start_m: f32, step_m: f32 },
+}
+
 impl Grid {
+    /// The grid a published radio frame lies on, from its header: lets a reader of frames (a
+    /// recording, `rascene quicklook`) run the daemon's per-frame outputs on them.
+    ///
+    /// The header does not carry the IFFT length; `ifft_size` is the smallest power of two that
+    /// holds the range bins, which serves the users of the cells (point detection, resampling)
+    /// but is no stand-in for the configuration's in CIR extraction.
+    pub fn from_radio_frame_header(header: &RadioFrameHeader) -> Result<Grid, HeaderGridError> {
+        let dims = header.dims;
+        if dims.contains(&0) {
+            return Err(HeaderGridError::EmptyAxis { dims });
+        }
+        let cells = dims.iter().map(|&n| n as usize).product();
+        if cells > MAX_CELLS {
+            return Err(HeaderGridError::TooManyCells { dims, cells });
+        }
+        let axes = [
+            ("range", header.range_start_m, header.range_step_m),
+            ("azimuth", header.azimuth_start_deg, header.azimuth_step_deg),
+            ("elevation", header.elevation_start_deg, header.elevation_step_deg),
+        ];
+        for (axis, start, step) in axes {
+            if !(start.is_finite() && step.is_finite() && step > 0.0) {
+                return Err(HeaderGridError::BadAxis { axis, start, step });
+            }
+        }
+        let (start_m, step_m) = (header.range_start_m as f64, header.range_step_m as f64);
+        let bins = start_m / step_m;
+        // The f32 header fields round first_bin * step: a thousandth of a bin covers that.
+        let first_bin = bins.round();
+        if first_bin < 0.0 || (bins - first_bin).abs() > 1e-3 {
+            return Err(HeaderGridError::RangeStartOffBins {
+                start_m: header.range_start_m,
+                step_m: header.range_step_m,
+            });
+        }
+        let (first_bin, n_range) = (first_bin as usize, dims[0] as usize);
+        Ok(Grid {
+            ifft_size: (first_bin + n_range).next_power_of_two(),
+            first_bin,
+            n_range,
+            range_step_m: step_m,
+            azimuth_start_deg: header.azimuth_start_deg as f64,
+            azimuth_step_deg: header.azimuth_step_deg as f64,
+            n_azimuth: dims[2] as usize,
+            elevation_start_deg: header.elevation_start_deg as f64,
+            elevation_step_deg: header.elevation_step_deg as f64,
+            n_elevation: dims[1] as usize,
+        })
+    }
+
     pub fn angles(&self) -> usize {
         self.n_azimuth * self.n_elevation
     }
@@ -171,6 +239,63 @@ mod tests {
         assert_eq!(expected_bins, 328);
         let e = GridConfig { range_zero_padding: 3, ..Default::default() }.resolve(&n).unwrap_err();
         assert!(e.to_string().contains("grid.range_zero_padding") && e.to_string().contains("1, 2, 4 or 8"), "{e}");
+    }
+
+    #[test]
+    fn a_published_header_gives_back_its_grid() {
+        let n = OfdmNumerology::default();
+        let config = GridConfig {
+            range_min_m: 1.0,
+            range_max_m: 6.0,
+            azimuth_min_deg: -45.0,
+            azimuth_max_deg: 45.0,
+            azimuth_step_deg: 1.5,
+            elevation_min_deg: -20.0,
+            elevation_max_deg: 10.0,
+            elevation_step_deg: 2.0,
+            range_zero_padding: 2,
+        };
+        let g = config.resolve(&n).unwrap();
+        // The header as the daemon fills it (`daemon.rs`, header_template): f32 fields.
+        let header = RadioFrameHeader {
+            dims: [g.n_range as u32, g.n_elevation as u32, g.n_azimuth as u32],
+            number_of_elements: g.cells() as u32,
+            range_start_m: g.range_start_m() as f32,
+            range_step_m: g.range_step_m as f32,
+            azimuth_start_deg: g.azimuth_start_deg as f32,
+            azimuth_step_deg: g.azimuth_step_deg as f32,
+            elevation_start_deg: g.elevation_start_deg as f32,
+            elevation_step_deg: g.elevation_step_deg as f32,
+            ..RadioFrameHeader::default()
+        };
+        let back = Grid::from_radio_frame_header(&header).unwrap();
+        assert_eq!((back.first_bin, back.n_range, back.n_elevation, back.n_azimuth), (17, 82, 16, 61));
+        assert_eq!((back.first_bin, back.n_range), (g.first_bin, g.n_range));
+        assert!((back.range_start_m() - g.range_start_m()).abs() < 1e-6, "{back:?}");
+        assert!((back.range_step_m - g.range_step_m).abs() < 1e-8);
+        assert_eq!((back.azimuth_deg(60), back.elevation_deg(15)), (45.0, 10.0));
+        assert_eq!(back.ifft_size, 128, "the smallest power of two above the last range bin (98)");
+    }
+
+    #[test]
+    fn a_header_off_the_daemon_grid_names_the_field() {
+        let header = RadioFrameHeader {
+            dims: [64, 5, 31],
+            range_start_m: 0.0,
+            range_step_m: 0.122,
+            azimuth_step_deg: 2.0,
+            elevation_step_deg: 5.0,
+            ..RadioFrameHeader::default()
+        };
+        Grid::from_radio_frame_header(&header).unwrap();
+        let e = Grid::from_radio_frame_header(&RadioFrameHeader { dims: [64, 0, 31], ..header }).unwrap_err();
+        assert!(e.to_string().contains("[64, 0, 31]") && e.to_string().contains("no cell"), "{e}");
+        let e = Grid::from_radio_frame_header(&RadioFrameHeader { range_start_m: 0.05, ..header }).unwrap_err();
+        assert!(e.to_string().contains("range_start_m = 0.05") && e.to_string().contains("0.122"), "{e}");
+        let e = Grid::from_radio_frame_header(&RadioFrameHeader { azimuth_step_deg: 0.0, ..header }).unwrap_err();
+        assert!(e.to_string().contains("azimuth axis") && e.to_string().contains("step 0"), "{e}");
+        let e = Grid::from_radio_frame_header(&RadioFrameHeader { dims: [4096, 4096, 4096], ..header }).unwrap_err();
+        assert!(matches!(e, HeaderGridError::TooManyCells { .. }), "{e}");
     }
 
     #[test]

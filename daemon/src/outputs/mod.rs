@@ -4,7 +4,10 @@
 //! - [`points`]: `<prefix>/points`, the frame's CFAR detections as a point cloud;
 //! - [`window`]: `<prefix>/window`, at every keyframe the last keyframes' voxel grids (or radio
 //!   frames) with their poses and relative transforms;
-//! - `<prefix>/cir` (off by default, `[outputs.cir]`): every pair's CIR.
+//! - `<prefix>/cir` (off by default, `[outputs.cir]`): every pair's CIR;
+//! - `<prefix>/raw` and `<prefix>/calibration` (off by default, `[outputs.raw]`): every frame's
+//!   Rx burst with the exact X it sent, and the calibration in effect, for bit-exact offline
+//!   reprocessing.
 //!
 //! Tables and the window's ring are built once at start; per frame nothing allocates.
 
@@ -12,12 +15,19 @@ pub mod points;
 pub mod voxel_grid;
 pub mod window;
 
+use rascene_proto::calibration::CalibrationTable;
 use rascene_proto::cir::{CirHeader, CIR_SERVICE};
+use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::points::{Point, PointsHeader, POINTS_SERVICE};
 use rascene_proto::radio_frame::RadioFrameHeader;
+use rascene_proto::raw::{
+    CalibrationHeader, RawFrameHeader, CALIBRATION_QOS, CALIBRATION_SERVICE, RAW_QOS, RAW_SERVICE,
+};
 use rascene_proto::schedule::FrameSchedule;
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
 use rascene_proto::window::{WindowHeader, CONTENT_VOXEL_GRID, WINDOW_SERVICE};
+use std::mem::MaybeUninit;
+
 use rascene_proto::{Complex32, ConfigError};
 use serde::{Deserialize, Serialize};
 
@@ -35,6 +45,7 @@ pub struct OutputsConfig {
     pub points: PointsConfig,
     pub window: WindowConfig,
     pub cir: CirConfig,
+    pub raw: RawConfig,
 }
 
 /// Tx/Rx pairs of the array.
@@ -46,6 +57,14 @@ const PAIRS: usize = rascene_proto::geometry::ELEMENTS_PER_ARRAY * rascene_proto
 pub struct CirConfig {
     /// Publish `<prefix>/cir` (off by default: 256 more IFFTs per one-hot frame and one copy of
     /// 2 x 256 x n_range floats, 168 KiB for the default grid, into the sample).
+    pub enabled: bool,
+}
+
+/// `[outputs.raw]`: `<prefix>/raw` and `<prefix>/calibration`, for `rascene record --raw`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawConfig {
+    /// Publish them (off by default: one copy of the Rx burst, about 1.1 MB, per frame).
     pub enabled: bool,
 }
 
@@ -63,6 +82,8 @@ pub struct OutputTables {
     voxel_grid: Option<(VoxelResampler, VoxelGridHeader)>,
     points: Option<(PointDetector, PointsHeader)>,
     window: Option<KeyframeWindow>,
+    raw: Option<RawFrameHeader>,
+    calibration: Option<Vec<u8>>,
 }
 
 impl OutputTables {
@@ -95,17 +116,33 @@ impl OutputTables {
             range_step_m: grid.range_step_m as f32,
             ..CirHeader::default()
         });
-        OutputTables { cir, voxel_grid, points, window }
+        let raw = config.raw.enabled.then(RawFrameHeader::default);
+        OutputTables { cir, voxel_grid, points, window, raw, calibration: None }
     }
 
-    /// Tells the CIR header how the CIRs were measured.
-    pub fn describe_cirs(&mut self, schedule: FrameSchedule, valid_subcarriers: usize) {
+    /// Tells the CIR and raw headers how the frames are measured, and the raw output the
+    /// calibration the daemon starts with.
+    pub fn describe_measurement(
+        &mut self,
+        numerology: &OfdmNumerology,
+        schedule: FrameSchedule,
+        calibration: Option<&CalibrationTable>,
+    ) {
+        let schedule = match schedule {
+            FrameSchedule::OneHot => 0,
+            FrameSchedule::Hadamard => 1,
+        };
         if let Some(header) = &mut self.cir {
-            header.schedule = match schedule {
-                FrameSchedule::OneHot => 0,
-                FrameSchedule::Hadamard => 1,
-            };
-            header.valid_subcarriers = valid_subcarriers as u32;
+            header.schedule = schedule;
+            header.valid_subcarriers = numerology.valid_subcarriers as u32;
+        }
+        if let Some(header) = &mut self.raw {
+            header.rx_bytes = (numerology.frame_samples() * 4) as u32;
+            header.symbols = numerology.symbols_per_frame as u32;
+            header.samples_per_symbol = numerology.symbol_len() as u32;
+            header.valid_subcarriers = numerology.valid_subcarriers as u32;
+            header.schedule = schedule;
+            self.calibration = calibration.map(CalibrationTable::to_bytes);
         }
     }
 
@@ -144,7 +181,61 @@ impl OutputTables {
             }
             None => None,
         };
-        Ok(Outputs { voxel_grid, points, window, cir })
+        let raw = match self.raw {
+            Some(template) => {
+                let rx_bytes = template.rx_bytes as usize;
+                let max_len = RawFrameHeader::payload_bytes(
+                    rx_bytes,
+                    template.symbols as usize,
+                    template.valid_subcarriers as usize,
+                );
+                let frames = SamplePublisher::create_with_qos(prefix, RAW_SERVICE, max_len, &RAW_QOS)?;
+                let max_calibration = rascene_proto::calibration::max_file_bytes(
+                    template.valid_subcarriers as usize,
+                    rascene_proto::geometry::ELEMENTS_PER_ARRAY.pow(2),
+                );
+                let calibrations =
+                    SamplePublisher::create_with_qos(prefix, CALIBRATION_SERVICE, max_calibration, &CALIBRATION_QOS)?;
+                let mut raw = RawOutput { template, frames, calibrations, calibrations_published: 0 };
+                raw.publish_calibration(self.calibration.as_deref(), 0)?;
+                Some(raw)
+            }
+            None => None,
+        };
+        Ok(Outputs { voxel_grid, points, window, cir, raw })
+    }
+}
+
+struct RawOutput {
+    /// Carries the crc of the calibration in effect.
+    template: RawFrameHeader,
+    frames: SamplePublisher<u8, RawFrameHeader>,
+    calibrations: SamplePublisher<u8, CalibrationHeader>,
+    calibrations_published: u64,
+}
+
+impl RawOutput {
+    fn publish_calibration(&mut self, file: Option<&[u8]>, first_frame: u64) -> Result<(), PublishError> {
+        let file = file.unwrap_or_default();
+        let crc32 = if file.is_empty() { 0 } else { crc32fast::hash(file) };
+        let header = CalibrationHeader {
+            sequence: self.calibrations_published,
+            sys_timestamp_ns: crate::stats::unix_time_ns(),
+            first_frame,
+            number_of_elements: file.len() as u32,
+            crc32,
+            ..CalibrationHeader::default()
+        };
+        self.calibrations.publish_len(file.len(), header, |out, _| copy_into(out, file))?;
+        self.calibrations_published += 1;
+        self.template.calibration_crc32 = crc32;
+        Ok(())
+    }
+}
+
+fn copy_into<T: Copy>(out: &mut [MaybeUninit<T>], values: &[T]) {
+    for (slot, value) in out.iter_mut().zip(values) {
+        slot.write(*value);
     }
 }
 
@@ -176,6 +267,7 @@ pub struct Outputs {
     points: Option<PointsOutput>,
     window: Option<WindowOutput>,
     cir: Option<CirOutput>,
+    raw: Option<RawOutput>,
 }
 
 impl Outputs {
@@ -185,7 +277,48 @@ impl Outputs {
         let points = self.points.iter().map(|p| p.publisher.service());
         let window = self.window.iter().map(|w| w.publisher.service());
         let cir = self.cir.iter().map(|c| c.publisher.service());
-        voxel_grid.chain(points).chain(window).chain(cir).map(str::to_string).collect()
+        let raw = self.raw.iter().flat_map(|r| [r.frames.service(), r.calibrations.service()]);
+        voxel_grid.chain(points).chain(window).chain(cir).chain(raw).map(str::to_string).collect()
+    }
+
+    /// Publishes the frame's Rx burst and the exact X it sent (`None`: the fill pattern) on
+    /// `<prefix>/raw`, when enabled.
+    pub fn publish_raw(
+        &self,
+        frame: &RadioFrameHeader,
+        rx: &[u8],
+        sent: Option<&[Complex32]>,
+        clipped_samples: u32,
+    ) -> Result<(), PublishError> {
+        let Some(raw) = &self.raw else { return Ok(()) };
+        let mut header = raw.template;
+        header.stamp_from(frame);
+        header.clipped_samples = clipped_samples;
+        let rx = &rx[..header.rx_bytes as usize];
+        let sent = sent.unwrap_or_default();
+        header.sent_symbols = (sent.len() / header.valid_subcarriers as usize) as u32;
+        let len =
+            RawFrameHeader::payload_bytes(rx.len(), header.sent_symbols as usize, header.valid_subcarriers as usize);
+        header.number_of_elements = len as u32;
+        raw.calibrations.connect_new_subscribers();
+        raw.frames.publish_len(len, header, |out, _| {
+            let (burst, symbols) = out.split_at_mut(rx.len());
+            copy_into(burst, rx);
+            for (slot, x) in symbols.chunks_exact_mut(8).zip(sent) {
+                let (re, im) = slot.split_at_mut(4);
+                copy_into(re, &x.re.to_le_bytes());
+                copy_into(im, &x.im.to_le_bytes());
+            }
+        })
+    }
+
+    /// Publishes a reloaded calibration on `<prefix>/calibration` (when the raw output is
+    /// enabled); raw frames from `first_frame` name it. Allocates: a reload is rare.
+    pub fn publish_calibration(&mut self, table: &CalibrationTable, first_frame: u64) -> Result<(), PublishError> {
+        match &mut self.raw {
+            Some(raw) => raw.publish_calibration(Some(&table.to_bytes()), first_frame),
+            None => Ok(()),
+        }
     }
 
     /// Derives and publishes every enabled output of one radio frame (`cells`, its header
