@@ -12,6 +12,8 @@
 //! | `rf_off` | turns RF off; frames keep running on receiver noise, the payload stream pauses |
 //! | `rf_on` | turns RF back on (if `[sensing] rf` allows it) |
 //! | `reload_calibration` | reads `[sensing] calibration_file` again and applies it from the next frame; a file that does not load changes nothing |
+//! | `stop_sensing` | stops the frame trigger after the current frame: no radio frames; RF, the watchdog and the payload stream go on (systemd's watchdog too) |
+//! | `start_sensing` | starts the frame trigger again |
 //!
 //! A line that is not one of these gets `{"ok": false, "error": "..."}` and changes nothing;
 //! the connection goes on. A line longer than 4096 bytes closes the connection.
@@ -91,6 +93,8 @@ pub enum Request {
     RfOff,
     RfOn,
     ReloadCalibration,
+    StopSensing,
+    StartSensing,
 }
 
 /// A reply line.
@@ -139,6 +143,8 @@ pub struct StatusReport {
     pub rf_on: bool,
     /// RF as the control socket last asked (`rf_off` / `rf_on`).
     pub rf_requested: bool,
+    /// Sensing runs; false after `stop_sensing` (then no frames are published, by request).
+    pub sensing: bool,
     /// Sivers die temperature, °C (read about once a second); null before the first reading.
     pub temperature_c: Option<f64>,
     pub calibrated: bool,
@@ -212,7 +218,8 @@ impl StatusReport {
                 | flag(self.rf_requested, status::FLAG_RF_REQUESTED)
                 | flag(self.calibrated, status::FLAG_CALIBRATED)
                 | flag(p.is_some(), status::FLAG_PAYLOAD)
-                | flag(self.simulated, status::FLAG_SIMULATED),
+                | flag(self.simulated, status::FLAG_SIMULATED)
+                | flag(!self.sensing, status::FLAG_SENSING_STOPPED),
             payload_accepted_packets: count(|p| p.accepted_packets),
             payload_accepted_bytes: count(|p| p.accepted_bytes),
             payload_refused_packets: count(|p| p.refused_packets),
@@ -244,6 +251,7 @@ impl StatusReport {
             dma_resets: d.dma_resets,
             rf_on: s.rf_on,
             rf_requested: s.rf_requested,
+            sensing: !s.sensing_paused && s.sensing_requested,
             temperature_c: s.temperature_c,
             calibrated: s.calibrated,
             simulated,
@@ -278,7 +286,7 @@ impl ControlHandle {
             Err(e) => {
                 return Reply::error(format!(
                     "not a request ({e}); send one JSON object per line: {{\"command\": \"status\" | \"rf_off\" | \
-                     \"rf_on\" | \"reload_calibration\"}}"
+                     \"rf_on\" | \"reload_calibration\" | \"stop_sensing\" | \"start_sensing\"}}"
                 ))
             }
         };
@@ -293,6 +301,16 @@ impl ControlHandle {
                 self.stats.rf_requested.store(true, Relaxed);
                 info!("control: RF on requested");
                 Reply::done("RF on from the next frame (if [sensing] rf is true)")
+            }
+            Request::StopSensing => {
+                self.stats.sensing_requested.store(false, Relaxed);
+                info!("control: sensing stop requested");
+                Reply::done("sensing stops after the current frame: no radio frames; RF and the payload stream go on")
+            }
+            Request::StartSensing => {
+                self.stats.sensing_requested.store(true, Relaxed);
+                info!("control: sensing start requested");
+                Reply::done("sensing starts again with the next frame period")
             }
             Request::ReloadCalibration => {
                 let Some(path) = &self.calibration_file else {

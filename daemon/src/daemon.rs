@@ -322,7 +322,10 @@ impl Daemon {
             let stop = stop.clone();
             let stats = stats.clone();
             let rf = config.sensing.rf;
-            let timeout = config.frame_timeout();
+            let timing = AcquisitionTiming {
+                frame_timeout: config.frame_timeout(),
+                paused_poll: (config.watchdog_timeout() / 4).min(PAUSED_POLL_MAX),
+            };
             let max_faults = config.board.max_consecutive_faults;
             let realtime = config.realtime.clone();
             thread::Builder::new()
@@ -332,7 +335,7 @@ impl Daemon {
                         warn!("{warning}");
                     }
                     let result =
-                        acquisition_loop(board, rf, timeout, max_faults, free_rx, job_tx, burst_ports, &stats, &stop);
+                        acquisition_loop(board, rf, timing, max_faults, free_rx, job_tx, burst_ports, &stats, &stop);
                     if let Err(e) = &result {
                         error!("acquisition stopped: {e}");
                     }
@@ -479,7 +482,7 @@ pub(crate) fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: 
 fn acquisition_loop(
     mut board: Board,
     rf: bool,
-    timeout: std::time::Duration,
+    timing: AcquisitionTiming,
     max_faults: u32,
     free: Receiver<Box<dyn DmaBuffer>>,
     jobs: Sender<Job>,
@@ -502,7 +505,27 @@ fn acquisition_loop(
     let mut rf_was_wanted = rf;
     let mut frames_since_temperature = TEMPERATURE_EVERY_FRAMES;
     while !stop.load(Ordering::SeqCst) {
-        match board.wait_frame(timeout) {
+        if !stats.sensing_requested.load(Ordering::Relaxed) {
+            // Between frames: the next one is armed and stays armed for the resume.
+            board.pause_trigger();
+            stats.sensing_paused.store(true, Ordering::Relaxed);
+            info!("sensing stopped (control socket): no frames; RF and the payload stream go on");
+            while !stop.load(Ordering::SeqCst) && !stats.sensing_requested.load(Ordering::Relaxed) {
+                // The daemon is healthy: the FPGA watchdog keeps RF on while the payload streams.
+                board.kick_watchdog();
+                stats.paused_heartbeats.fetch_add(1, Ordering::Relaxed);
+                follow_rf_request(&mut board, rf, true, &mut rf_was_wanted, stats);
+                stats.rf_on.store(board.rf_on(), Ordering::Relaxed);
+                thread::sleep(timing.paused_poll);
+            }
+            if stop.load(Ordering::SeqCst) {
+                break;
+            }
+            board.resume_trigger();
+            stats.sensing_paused.store(false, Ordering::Relaxed);
+            info!("sensing started (control socket)");
+        }
+        match board.wait_frame(timing.frame_timeout) {
             Ok(frame) => {
                 consecutive_faults = 0;
                 // The frame's burst went out whole only if RF was on throughout: only this
@@ -534,21 +557,7 @@ fn acquisition_loop(
                         arm(&mut board, frame.buffer, &armed_burst)?;
                     }
                 }
-                let rf_on = board.rf_on();
-                let wanted = rf && stats.rf_requested.load(Ordering::Relaxed);
-                if !wanted && rf_on {
-                    info!("RF off (control socket)");
-                    board.rf_off();
-                } else if wanted && !rf_on && keeping_up {
-                    if rf_was_wanted {
-                        warn!("RF was off (watchdog); processing keeps up again, re-enabling RF");
-                        stats.rf_reenabled.fetch_add(1, Ordering::Relaxed);
-                    } else {
-                        info!("RF on (control socket)");
-                    }
-                    board.reenable_rf();
-                }
-                rf_was_wanted = wanted;
+                follow_rf_request(&mut board, rf, keeping_up, &mut rf_was_wanted, stats);
                 frames_since_temperature += 1;
                 if frames_since_temperature >= TEMPERATURE_EVERY_FRAMES {
                     frames_since_temperature = 0;
@@ -589,6 +598,36 @@ fn acquisition_loop(
 
 /// Frames between readings of the Sivers die temperature (about once a second at 10 frames/s).
 const TEMPERATURE_EVERY_FRAMES: u32 = 10;
+
+/// How long the acquisition thread waits for a frame, and how often it kicks the watchdog and
+/// reads the control socket's requests while sensing is stopped (a quarter of the watchdog
+/// timeout, at most [`PAUSED_POLL_MAX`]).
+struct AcquisitionTiming {
+    frame_timeout: std::time::Duration,
+    paused_poll: std::time::Duration,
+}
+
+const PAUSED_POLL_MAX: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// Turns RF off or on as the control socket asks (`rf` false: the configuration keeps RF off),
+/// and back on after a watchdog expiry once processing keeps up again.
+fn follow_rf_request(board: &mut Board, rf: bool, keeping_up: bool, rf_was_wanted: &mut bool, stats: &Stats) {
+    let rf_on = board.rf_on();
+    let wanted = rf && stats.rf_requested.load(Ordering::Relaxed);
+    if !wanted && rf_on {
+        info!("RF off (control socket)");
+        board.rf_off();
+    } else if wanted && !rf_on && keeping_up {
+        if *rf_was_wanted {
+            warn!("RF was off (watchdog); processing keeps up again, re-enabling RF");
+            stats.rf_reenabled.fetch_add(1, Ordering::Relaxed);
+        } else {
+            info!("RF on (control socket)");
+        }
+        board.reenable_rf();
+    }
+    *rf_was_wanted = wanted;
+}
 
 /// Arms the next frame with its payload burst, or the board's fill burst.
 fn arm(board: &mut Board, rx: Box<dyn DmaBuffer>, burst: &Option<SensingBurst>) -> Result<(), DaemonError> {

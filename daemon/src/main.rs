@@ -44,8 +44,10 @@ struct Cli {
     /// the rest of the link).
     #[arg(long, value_name = "FILE", requires = "sim")]
     peer_output: Option<PathBuf>,
-    /// Log format on stderr: `text` (human-readable; without timestamps under systemd, whose
-    /// journal stamps every line), or `json` (one object per line).
+    /// Log format: `text` on stderr (human-readable; without timestamps under systemd, whose
+    /// journal stamps every line), `json` on stderr (one object per line), or `journald`
+    /// (structured records straight to the journal, each event's fields as journal fields, as
+    /// the systemd unit runs it).
     #[arg(long, value_name = "FORMAT", default_value = "text", global = true)]
     log_format: LogFormat,
     /// Simulated frame pacing (overrides sim.pacing): real-time, or fast (as fast as processed).
@@ -139,6 +141,9 @@ fn parse_position(text: &str) -> Result<[f64; 3], String> {
 enum LogFormat {
     Text,
     Json,
+    /// Structured records to the systemd journal (the event's fields as journal fields); text
+    /// on stderr when the journal's socket cannot be reached.
+    Journald,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -162,9 +167,30 @@ fn main() -> ExitCode {
 }
 
 fn init_logging(format: LogFormat) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let filter = || tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let format = match format {
+        LogFormat::Journald => match tracing_journald::layer() {
+            Ok(journal) => {
+                tracing_subscriber::registry()
+                    .with(filter())
+                    .with(journal.with_syslog_identifier("rascened".into()))
+                    .init();
+                return;
+            }
+            Err(e) => {
+                eprintln!(
+                    "rascened: --log-format journald: the journal is not reachable ({e}); logging text to stderr"
+                );
+                LogFormat::Text
+            }
+        },
+        other => other,
+    };
+    let builder = tracing_subscriber::fmt().with_env_filter(filter()).with_writer(std::io::stderr);
     match format {
+        LogFormat::Journald => unreachable!("replaced above"),
         LogFormat::Json => builder.json().init(),
         // systemd sets JOURNAL_STREAM when stderr is the journal, which stamps every line itself.
         LogFormat::Text if std::env::var_os("JOURNAL_STREAM").is_some() => {
@@ -354,6 +380,7 @@ async fn supervise(daemon: &Daemon, prefix: &str) {
         }
     };
     let mut status_sequence = 0u64;
+    let mut last_heartbeats = 0u64;
     loop {
         tokio::select! {
             _ = terminate.recv() => { info!("SIGTERM: stopping"); break; }
@@ -379,7 +406,11 @@ async fn supervise(daemon: &Daemon, prefix: &str) {
                         tracing::warn!("{e}");
                     }
                 }
-                let healthy = rate > 0.0;
+                // Stopped sensing publishes nothing by request; the acquisition thread's
+                // watchdog kicks show it is alive.
+                let paused_alive = snapshot.sensing_paused && snapshot.paused_heartbeats > last_heartbeats;
+                last_heartbeats = snapshot.paused_heartbeats;
+                let healthy = rate > 0.0 || paused_alive;
                 let status = sd_notify::NotifyState::Status(&line);
                 if healthy {
                     notify_systemd(&[status, sd_notify::NotifyState::Watchdog]);

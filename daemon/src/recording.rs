@@ -114,11 +114,21 @@ impl NativeKind {
     /// The schema: the header's layout and the payload's element (a scalar name or a layout).
     pub fn schema(self) -> String {
         let element = match self {
-            NativeKind::RadioFrame | NativeKind::VoxelGrid | NativeKind::Cir => serde_json::json!("f32"),
+            NativeKind::RadioFrame | NativeKind::VoxelGrid => serde_json::json!("f32"),
+            // Published as interleaved f32; described as what they are, so that the header's
+            // `number_of_elements` counts the payload's elements, as for every other kind.
+            NativeKind::Cir => serde_json::to_value(complex32_layout()).expect("a layout serialises"),
             NativeKind::Points => serde_json::to_value(Point::layout()).expect("a layout serialises"),
             NativeKind::Status | NativeKind::Raw | NativeKind::Calibration => serde_json::json!("u8"),
         };
         serde_json::json!({ "header": self.header_layout(), "payload": { "element": element } }).to_string()
+    }
+
+    /// Whether `schema` (a recording's) is this build's schema of the kind: the same JSON value,
+    /// whatever its formatting or key order.
+    fn has_schema(self, schema: &[u8]) -> bool {
+        let ours: serde_json::Value = serde_json::from_str(&self.schema()).expect("our schema is JSON");
+        serde_json::from_slice::<serde_json::Value>(schema).is_ok_and(|theirs| theirs == ours)
     }
 
     fn qos(self) -> OutputQos {
@@ -379,24 +389,42 @@ impl McapSink {
     }
 }
 
+/// A complex payload element: f32 real part, then imaginary part.
+fn complex32_layout() -> StructLayout {
+    use rascene_proto::layout::{Field, Scalar};
+    let part = |name, offset| Field { name, offset, scalar: Scalar::F32, count: 1 };
+    StructLayout { type_name: "rascene::Complex32", size: 8, align: 4, fields: vec![part("re", 0), part("im", 4)] }
+}
+
 /// The strongest cells of a radio frame, as a `foxglove.PointCloud` in the sensor frame: x, y,
 /// z (m) and intensity (dB over the frame's noise floor), f32 each.
 pub struct CellCloud {
     max_cells: usize,
     threshold_db: f32,
+    /// Nearer cells are left out: the Tx->Rx leakage, far stronger than any target, would fill
+    /// the cloud at the sensor's origin. The points output's default `min_range_m`.
+    min_range_m: f32,
     candidates: Vec<(f32, u32)>,
 }
 
 impl CellCloud {
     pub fn new(max_cells: usize, threshold_db: f32) -> Self {
-        CellCloud { max_cells, threshold_db, candidates: Vec::new() }
+        let min_range_m = crate::outputs::points::PointsConfig::default().min_range_m as f32;
+        CellCloud { max_cells, threshold_db, min_range_m, candidates: Vec::new() }
     }
 
     pub fn cloud(&mut self, header: &RadioFrameHeader, cells: &[f32]) -> PointCloud {
         let floor = header.noise_floor.max(f32::MIN_POSITIVE);
         let threshold = floor * 10f32.powf(self.threshold_db / 20.0);
+        let cells_per_range = (header.dims[1] * header.dims[2]) as usize;
+        let first_range = (0..header.dims[0] as usize)
+            .find(|&r| header.range_m(r) >= self.min_range_m)
+            .unwrap_or(header.dims[0] as usize);
+        let start = (first_range * cells_per_range).min(cells.len());
         self.candidates.clear();
-        self.candidates.extend(cells.iter().enumerate().filter(|(_, &v)| v > threshold).map(|(i, &v)| (v, i as u32)));
+        self.candidates.extend(
+            cells[start..].iter().enumerate().filter(|(_, &v)| v > threshold).map(|(i, &v)| (v, (start + i) as u32)),
+        );
         if self.candidates.len() > self.max_cells {
             self.candidates.select_nth_unstable_by(self.max_cells, |a, b| b.0.total_cmp(&a.0));
             self.candidates.truncate(self.max_cells);
@@ -533,6 +561,13 @@ pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> 
                     Some((first, _)) => (first, header.sequence),
                 });
                 if options.frames.is_some_and(|n| sink.summary.frames >= n) {
+                    // The last frame's outputs were published before it: record those waiting.
+                    for other in sources.iter_mut().filter(|s| s.kind() != NativeKind::RadioFrame) {
+                        let topic = service_name(&options.prefix, other.kind().suffix());
+                        while let Some(stamp) = other.receive_into(&mut message)? {
+                            sink.write(&topic, stamp, &message)?;
+                        }
+                    }
                     break 'recording;
                 }
             }
@@ -704,7 +739,7 @@ impl Recording {
             channel.schema.as_ref().ok_or_else(|| self.format_error(format!("{} has no schema", channel.topic)))?;
         let kind = NativeKind::from_schema_name(&schema.name)
             .ok_or_else(|| self.format_error(format!("{}: unknown schema {}", channel.topic, schema.name)))?;
-        if schema.data.as_ref() != kind.schema().as_bytes() {
+        if !kind.has_schema(&schema.data) {
             return Err(self.format_error(format!(
                 "{} was recorded with another layout of {} than this build's: replay it with the rascene that recorded it",
                 channel.topic, schema.name

@@ -30,6 +30,12 @@ pub struct Stats {
     pub rf_requested: AtomicBool,
     /// A calibration is applied (at start, or by a reload).
     pub calibrated: AtomicBool,
+    /// Sensing as the control socket asks (`stop_sensing` / `start_sensing`).
+    pub sensing_requested: AtomicBool,
+    /// The frame trigger is paused on request; the acquisition thread counts its watchdog kicks
+    /// meanwhile (`paused_heartbeats`), the proof that it is alive without frames.
+    pub sensing_paused: AtomicBool,
+    pub paused_heartbeats: AtomicU64,
     /// Published frames per second over the last second (f64 bits; the supervisor sets it).
     frames_per_s_bits: AtomicU64,
     /// Sivers die temperature, °C (f64 bits; NaN: not read yet).
@@ -66,6 +72,9 @@ pub struct StatsSnapshot {
     pub frames_without_pose: u64,
     pub rf_requested: bool,
     pub calibrated: bool,
+    pub sensing_requested: bool,
+    pub sensing_paused: bool,
+    pub paused_heartbeats: u64,
     pub frames_per_s: f64,
     pub temperature_c: Option<f64>,
     pub driver: DriverCounters,
@@ -92,6 +101,9 @@ impl Default for Stats {
             frames_without_pose: AtomicU64::new(0),
             rf_requested: AtomicBool::new(true),
             calibrated: AtomicBool::new(false),
+            sensing_requested: AtomicBool::new(true),
+            sensing_paused: AtomicBool::new(false),
+            paused_heartbeats: AtomicU64::new(0),
             frames_per_s_bits: AtomicU64::new(0f64.to_bits()),
             temperature_c_bits: AtomicU64::new(f64::NAN.to_bits()),
             driver: Mutex::default(),
@@ -143,6 +155,9 @@ impl Stats {
             frames_without_pose: self.frames_without_pose.load(Relaxed),
             rf_requested: self.rf_requested.load(Relaxed),
             calibrated: self.calibrated.load(Relaxed),
+            sensing_requested: self.sensing_requested.load(Relaxed),
+            sensing_paused: self.sensing_paused.load(Relaxed),
+            paused_heartbeats: self.paused_heartbeats.load(Relaxed),
             frames_per_s: f64::from_bits(self.frames_per_s_bits.load(Relaxed)),
             temperature_c: Some(f64::from_bits(self.temperature_c_bits.load(Relaxed))).filter(|t| t.is_finite()),
             driver: *self.driver.lock().unwrap_or_else(|p| p.into_inner()),
@@ -180,10 +195,11 @@ impl StatsSnapshot {
         } else {
             String::new()
         };
+        let sensing = if self.sensing_paused { " | sensing stopped (control socket)" } else { "" };
         format!(
             "{frames_per_s:.1} frames/s | latency p50 {:.1} ms max {:.1} ms | processing p50 {:.1} ms max {:.1} ms | \
              dropped {} (processing behind {}, lost {}) | faults {} (timeouts {}, dma {}, core {}, short {}, missed irq {}) | \
-             RF {}{pose}",
+             RF {}{sensing}{pose}",
             self.latency_p50_us as f64 / 1e3,
             self.latency_max_us as f64 / 1e3,
             self.processing_p50_us as f64 / 1e3,

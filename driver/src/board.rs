@@ -310,6 +310,22 @@ impl Board {
         self.core.write32(core::CONTROL, control & !core::CONTROL_RF_ENABLE);
     }
 
+    /// Stops the frame trigger between frames and leaves RF and the armed transfers as they are:
+    /// no sensing burst goes out, the communication stream (which needs RF) goes on. The
+    /// watchdog still runs: keep kicking it.
+    pub fn pause_trigger(&mut self) {
+        let control = self.core.read32(core::CONTROL);
+        self.core.write32(core::CONTROL, control & !core::CONTROL_ENABLE);
+    }
+
+    /// Starts the trigger again after [`Board::pause_trigger`]; the armed frame is the next one,
+    /// and its timeout counts from now.
+    pub fn resume_trigger(&mut self) {
+        let control = self.core.read32(core::CONTROL);
+        self.armed_at = Instant::now();
+        self.core.write32(core::CONTROL, control | core::CONTROL_ENABLE);
+    }
+
     /// Turns RF off, stops the trigger and the DMA.
     pub fn stop(&mut self) {
         self.core.write32(core::CONTROL, 0);

@@ -25,6 +25,8 @@ pub const FLAG_CALIBRATED: u64 = 1 << 2;
 /// The payload stream runs; the `payload_*` fields count.
 pub const FLAG_PAYLOAD: u64 = 1 << 3;
 pub const FLAG_SIMULATED: u64 = 1 << 4;
+/// Sensing is stopped on request (`rascene stop-sensing`): no radio frames, by design.
+pub const FLAG_SENSING_STOPPED: u64 = 1 << 5;
 
 /// A late subscriber gets the latest status at once (history 1); a few buffered; monitors,
 /// recorders and viewers.

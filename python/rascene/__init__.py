@@ -1,6 +1,7 @@
-"""Python access to the radio frames of the Rascene sensing daemon `rascened`."""
+"""Python access to the radio frames of the Rascene sensing daemon `rascened`, and to its
+recordings (`rascene.recording`)."""
 
-from . import cir, pose, window
+from . import cir, points, pose, recording, voxel_grid, window
 
 from .radio_frame import (
     ADC_CLIPPED,
@@ -23,6 +24,13 @@ from .radio_frame import (
     strongest_cell,
     validate_header,
 )
+from .recording import (
+    RecordedMessage,
+    Recording,
+    RecordingError,
+    open_recording,
+    radio_frame_cells,
+)
 from .subscriber import (
     DEFAULT_PREFIX,
     RadioFramePayload,
@@ -33,7 +41,10 @@ from .subscriber import (
 
 __all__ = [
     "cir",
+    "points",
     "pose",
+    "recording",
+    "voxel_grid",
     "window",
     "ADC_CLIPPED",
     "CALIBRATED",
@@ -51,10 +62,15 @@ __all__ = [
     "RadioFrameHeader",
     "RadioFramePayload",
     "RadioFrameSubscriber",
+    "RecordedMessage",
+    "Recording",
+    "RecordingError",
     "ServiceUnavailableError",
     "azimuth_axis_deg",
     "elevation_axis_deg",
     "format_flags",
+    "open_recording",
+    "radio_frame_cells",
     "radio_frame_service_name",
     "range_axis_m",
     "strongest_cell",

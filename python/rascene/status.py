@@ -14,6 +14,7 @@ RF_REQUESTED = 1 << 1
 CALIBRATED = 1 << 2
 PAYLOAD = 1 << 3
 SIMULATED = 1 << 4
+SENSING_STOPPED = 1 << 5
 
 # QoS of `<prefix>/status` (rascene_proto::status::QOS); subscribers only open it.
 HISTORY_SIZE = 1

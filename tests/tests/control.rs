@@ -103,6 +103,29 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     wait_until("RF on again", Duration::from_secs(2), || status(&socket).rf_on);
     assert_eq!(status(&socket).timeouts, 0);
 
+    // Sensing stopped: no frames, RF and the watchdog stay on, no frame timeouts counted; then
+    // started again.
+    let (ok, text, err) = rascene(&socket, &["stop-sensing"]);
+    assert!(ok && text.contains("sensing stops"), "{text}{err}");
+    wait_until("sensing stopped", Duration::from_secs(2), || !status(&socket).sensing);
+    // The frames already acquired are still processed and published.
+    std::thread::sleep(Duration::from_millis(300));
+    let stopped = status(&socket).frames_published;
+    // Longer than the watchdog (500 ms): RF stays on, so the daemon kicks it while stopped.
+    std::thread::sleep(Duration::from_millis(1200));
+    let s = status(&socket);
+    assert_eq!(s.frames_published, stopped, "{s:?}");
+    assert!(s.rf_on && s.timeouts == 0, "{s:?}");
+    let message = receive_status(&prefix);
+    assert_ne!(message.flags & rascene_proto::status::FLAG_SENSING_STOPPED, 0, "{message:?}");
+    let (ok, text, _) = rascene(&socket, &["status"]);
+    assert!(ok && text.contains("sensing stopped by request"), "{text}");
+    let (ok, _, err) = rascene(&socket, &["start-sensing"]);
+    assert!(ok, "{err}");
+    wait_until("frames again", Duration::from_secs(3), || status(&socket).frames_published >= stopped + 5);
+    let s = status(&socket);
+    assert!(s.sensing && s.rf_on && s.timeouts == 0 && s.lost_in_sequence == 0, "{s:?}");
+
     // No calibration file configured: refused, exit status 1, nothing changes.
     let (ok, _, err) = rascene(&socket, &["reload-calibration"]);
     assert!(!ok && err.contains("no [sensing] calibration_file"), "{err}");

@@ -135,3 +135,20 @@ fn the_daemon_notifies_systemd_and_logs_json_when_asked() {
     }
     assert!(lines.iter().any(|l| l.contains("frames/s")), "the status line is logged too: {log}");
 }
+
+#[test]
+fn journald_logging_falls_back_to_text_on_stderr_without_a_journal() {
+    if Path::new("/run/systemd/journal/socket").exists() {
+        eprintln!("skipped: this machine has a journal, the fallback cannot be seen");
+        return;
+    }
+    let prefix = unique_prefix("deploy-journald");
+    let output = Command::new(binary("rascened"))
+        .args(["--sim", "--frames", "3", "--log-format", "journald", "--service-prefix", &prefix])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{log}");
+    assert!(log.contains("--log-format journald: the journal is not reachable"), "{log}");
+    assert!(log.lines().any(|l| l.contains("INFO") && l.contains("board opened")), "{log}");
+}

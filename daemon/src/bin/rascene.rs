@@ -44,6 +44,10 @@ enum Command {
     RfOn,
     /// Read `[sensing] calibration_file` again and apply it from the next frame.
     ReloadCalibration,
+    /// Stop sensing after the current frame: no radio frames; RF and the payload stream go on.
+    StopSensing,
+    /// Start sensing again.
+    StartSensing,
     /// Record the daemon's services (radio frames, voxel grids, points, CIRs, status; with --raw
     /// the raw frames and calibration) to an MCAP file with zstd chunks, plus Foxglove channels.
     /// Stops after --frames or --seconds, or on Ctrl-C.
@@ -158,9 +162,10 @@ fn print_status(s: &StatusReport) {
     );
     let temperature = s.temperature_c.map_or("not read yet".to_string(), |t| format!("{t:.1} °C"));
     println!(
-        "RF {}{} | temperature {temperature} | {}",
+        "RF {}{} | sensing {} | temperature {temperature} | {}",
         if s.rf_on { "on" } else { "off" },
         if s.rf_requested { "" } else { " (off by request)" },
+        if s.sensing { "on" } else { "stopped by request" },
         if s.calibrated { "calibrated" } else { "uncalibrated" }
     );
     match &s.payload {
@@ -289,6 +294,8 @@ fn main() -> ExitCode {
         Command::RfOff => "rf_off",
         Command::RfOn => "rf_on",
         Command::ReloadCalibration => "reload_calibration",
+        Command::StopSensing => "stop_sensing",
+        Command::StartSensing => "start_sensing",
         Command::Record { .. } | Command::Replay { .. } | Command::Quicklook { .. } => unreachable!("handled above"),
     };
     let reply = match request(&socket, command) {
