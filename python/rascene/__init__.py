@@ -1,7 +1,7 @@
 """Python access to the radio frames of the Rascene sensing daemon `rascened`, and to its
 recordings (`rascene.recording`)."""
 
-from . import cir, points, pose, recording, voxel_grid, window
+from . import cir, points, pose, recording, status, voxel_grid, window
 
 from .radio_frame import (
     ADC_CLIPPED,
@@ -31,6 +31,7 @@ from .recording import (
     open_recording,
     radio_frame_cells,
 )
+from .status import DaemonStatus, StatusSubscriber
 from .subscriber import (
     DEFAULT_PREFIX,
     RadioFramePayload,
@@ -44,6 +45,7 @@ __all__ = [
     "points",
     "pose",
     "recording",
+    "status",
     "voxel_grid",
     "window",
     "ADC_CLIPPED",
@@ -56,6 +58,7 @@ __all__ = [
     "SIMULATED",
     "VERSION",
     "Cell",
+    "DaemonStatus",
     "FrameFlags",
     "RadioFrame",
     "RadioFrameError",
@@ -66,6 +69,7 @@ __all__ = [
     "Recording",
     "RecordingError",
     "ServiceUnavailableError",
+    "StatusSubscriber",
     "azimuth_axis_deg",
     "elevation_axis_deg",
     "format_flags",

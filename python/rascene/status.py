@@ -5,6 +5,11 @@ the `#[repr(C)]` Rust struct (216 bytes, alignment 8). The same figures as `rasc
 """
 
 import ctypes
+import time
+
+import iceoryx2 as iox2
+
+from .subscriber import ServiceUnavailableError
 
 MAGIC = 0x52535441  # ASCII "RSTA" as a big-endian u32
 VERSION = 1
@@ -63,3 +68,74 @@ class DaemonStatus(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         return "rascene::DaemonStatus"
+
+
+class StatusSubscriber:
+    """The daemon's figures as `<prefix>/status` publishes them, once a second.
+
+    A new subscriber gets its first status with the daemon's next one (within a
+    second; the service's history of 1 comes with it), then every second::
+
+        with StatusSubscriber("rascene") as status:
+            figures = status.latest()
+            print(figures.frames_per_s, bool(figures.flags & RF_ON))
+    """
+
+    def __init__(self, prefix: str = "rascene") -> None:
+        self.service_name = status_service_name(prefix)
+        self._node = (
+            iox2.NodeBuilder.new()
+            .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+            .create(iox2.ServiceType.Ipc)
+        )
+        try:
+            service = (
+                self._node.service_builder(iox2.ServiceName.new(self.service_name))
+                .publish_subscribe(iox2.Slice[ctypes.c_uint8])
+                .user_header(DaemonStatus)
+                .open()
+            )
+        except iox2.PublishSubscribeOpenError as error:
+            raise ServiceUnavailableError(
+                self.service_name, "publish-subscribe", str(error)
+            ) from error
+        self._subscriber = service.subscriber_builder().create()
+        self._closed = False
+
+    def __enter__(self) -> "StatusSubscriber":
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the port; the subscriber cannot be used afterwards."""
+        if not self._closed:
+            self._closed = True
+            self._subscriber.delete()
+
+    def try_latest(self) -> DaemonStatus | None:
+        """The newest pending status (older pending ones are dropped), or `None`."""
+        if self._closed:
+            raise RuntimeError(f"subscriber of '{self.service_name}' is closed")
+        latest = None
+        while (sample := self._subscriber.receive()) is not None:
+            try:
+                latest = DaemonStatus.from_buffer_copy(sample.user_header().contents)
+            finally:
+                sample.delete()
+        if latest is not None and (latest.magic, latest.version) != (MAGIC, VERSION):
+            raise ValueError(
+                f"{self.service_name}: magic {latest.magic:#010x} version {latest.version}; "
+                f"expected {MAGIC:#010x} version {VERSION}"
+            )
+        return latest
+
+    def latest(self, timeout_s: float = 2.0) -> DaemonStatus:
+        """The newest status, waiting up to `timeout_s` for one (the daemon sends one a second)."""
+        deadline = time.monotonic() + timeout_s
+        while (status := self.try_latest()) is None:
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"no status on service '{self.service_name}' within {timeout_s} s")
+            time.sleep(0.02)
+        return status

@@ -52,7 +52,7 @@ from rascene.recording import (
     raw_frame_parts,
     to_ctypes,
 )
-from rascene.status import DaemonStatus
+from rascene.status import RF_ON, SIMULATED as STATUS_SIMULATED, DaemonStatus, StatusSubscriber
 from rascene.voxel_grid import MAGIC as VOXEL_GRID_MAGIC
 from rascene.voxel_grid import (
     VoxelGridHeader,
@@ -556,6 +556,8 @@ class LiveRecording:
     prefix: str
     # `rascene record --raw --frames 10`.
     path: Path
+    # `<prefix>/status` while the daemon ran, through `rascene.StatusSubscriber`.
+    status: DaemonStatus
 
 
 def record(daemon: Daemon, prefix: str, output: Path, *args: str) -> None:
@@ -585,7 +587,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveRecording
     )
     config = directory / "rascened.toml"
     config.write_text(DAEMON_CONFIG)
-    live_recording = LiveRecording(prefix, directory / "run.mcap")
+    live_recording = LiveRecording(prefix, directory / "run.mcap", DaemonStatus())
     daemon = RecordedDaemon(scene, config, prefix, directory)
     try:
         with open_subscriber(daemon, prefix) as subscriber:
@@ -596,6 +598,10 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveRecording
                 first_frame_at = first_frame_at or time.monotonic()
                 if time.monotonic() - first_frame_at >= STATUS_WAIT_S:
                     break
+        with StatusSubscriber(prefix) as status_subscriber:
+            live_recording = LiveRecording(
+                prefix, live_recording.path, status_subscriber.latest(timeout_s=3.0)
+            )
         record(daemon, prefix, live_recording.path, "--raw", "--frames", str(RECORDED_FRAMES))
         daemon.interrupt()
         if daemon.process.returncode != 0:
@@ -875,3 +881,13 @@ def test_live_example_saves_the_recorded_frames_to_numpy(
             r, _, a = np.unravel_index(np.argmax(cube[beyond]), cube[beyond].shape)
             assert abs(ranges[beyond][r] - TARGET_RANGE_M) <= ranges[1] - ranges[0]
             assert abs(azimuths[a] - TARGET_AZIMUTH_DEG) <= azimuths[1] - azimuths[0]
+
+
+@live
+def test_live_status_subscriber_reads_the_daemons_figures(recorded: LiveRecording) -> None:
+    status = recorded.status
+    assert (status.magic, status.version) == (0x52535441, 1)
+    assert abs(status.frames_per_s - 10.0) < 1.0, status.frames_per_s
+    assert status.frames_published >= 10
+    assert status.flags & (RF_ON | STATUS_SIMULATED) == RF_ON | STATUS_SIMULATED
+    assert 40.0 < status.temperature_c < 60.0
