@@ -1087,9 +1087,18 @@ pub fn frame_from_service(prefix: &str, timeout: Duration) -> Result<FrameWithPo
         service: service_name(prefix, RADIO_FRAME_SERVICE),
         hint: "is rascened running with this --prefix (its publish.service_prefix)?",
     };
-    let mut points_source = open_source(&node, prefix, NativeKind::Points)?;
-    let mut radio = open_source(&node, prefix, NativeKind::RadioFrame)?.ok_or_else(no_daemon)?;
     let deadline = Instant::now() + timeout;
+    // A daemon just started creates its services within a second or two.
+    let mut radio = loop {
+        if let Some(source) = open_source(&node, prefix, NativeKind::RadioFrame)? {
+            break source;
+        }
+        if Instant::now() >= deadline || node.wait(Duration::from_millis(50)).is_err() {
+            return Err(no_daemon());
+        }
+    };
+    // Created before the radio frame's (when enabled), so it exists by now.
+    let mut points_source = open_source(&node, prefix, NativeKind::Points)?;
     let mut message = Vec::new();
     let bad = |what: &str, len: usize| RecordingError::Setup(format!("{prefix}/{what}: a sample of {len} bytes"));
     while radio.receive_into(&mut message)?.is_none() {
