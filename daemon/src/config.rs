@@ -127,7 +127,32 @@ impl SimSection {
     }
 }
 
+/// The sections the pipeline and its outputs are built from ([`DaemonConfig::processing_toml`]).
+#[derive(Serialize)]
+struct ProcessingSections<'a> {
+    numerology: &'a OfdmNumerology,
+    sensing: &'a SensingConfig,
+    grid: &'a GridConfig,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    geometry: &'a Option<ArrayGeometry>,
+    outputs: &'a crate::outputs::OutputsConfig,
+}
+
 impl DaemonConfig {
+    /// The sections the pipeline and its outputs are built from (numerology, sensing, grid,
+    /// geometry, outputs), as TOML that [`DaemonConfig::from_toml_str`] reads back to the same
+    /// values: what a raw recording needs to be reprocessed (`<prefix>/config`).
+    pub fn processing_toml(&self) -> String {
+        let sections = ProcessingSections {
+            numerology: &self.numerology,
+            sensing: &self.sensing,
+            grid: &self.grid,
+            geometry: &self.geometry,
+            outputs: &self.outputs,
+        };
+        toml::to_string(&sections).expect("the processing sections serialise to TOML")
+    }
+
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
         let config: DaemonConfig = toml::from_str(text)
             .map_err(|e| ConfigError::invalid("config", e.message().to_string() + &span_hint(text, e.span())))?;
@@ -241,6 +266,22 @@ mod tests {
     fn empty_file_is_the_default() {
         let c = DaemonConfig::from_toml_str("").unwrap();
         assert_eq!(format!("{c:?}"), format!("{:?}", DaemonConfig::default()));
+    }
+
+    #[test]
+    fn the_processing_sections_read_back_to_the_same_values() {
+        let text = "[grid]\nazimuth_step_deg = 2.5\nrange_max_m = 7.3\n[sensing]\nschedule = \"hadamard\"\n\
+                    [outputs.points]\nthreshold_db = 17.25\n[outputs.raw]\nenabled = true\n[payload]\nenabled = false\n";
+        let config = DaemonConfig::from_toml_str(text).unwrap();
+        let back = DaemonConfig::from_toml_str(&config.processing_toml()).unwrap();
+        assert_eq!(back.numerology, config.numerology);
+        assert_eq!(back.sensing, config.sensing);
+        assert_eq!(back.grid, config.grid);
+        assert_eq!(back.geometry, config.geometry);
+        assert_eq!(back.outputs, config.outputs);
+        assert_eq!(back.grid.azimuth_step_deg, 2.5);
+        // What is not the pipeline's stays out.
+        assert!(!config.processing_toml().contains("[payload]"));
     }
 
     #[test]

@@ -29,7 +29,8 @@ use rascene_proto::layout::{Described, StructLayout};
 use rascene_proto::points::{Point, PointsHeader, POINTS_SERVICE};
 use rascene_proto::radio_frame::{service_name, OutputQos, RadioFrameHeader, FLAG_POSE_VALID, RADIO_FRAME_SERVICE};
 use rascene_proto::raw::{
-    CalibrationHeader, RawFrameHeader, CALIBRATION_QOS, CALIBRATION_SERVICE, RAW_QOS, RAW_SERVICE,
+    CalibrationHeader, ConfigHeader, RawFrameHeader, CALIBRATION_QOS, CALIBRATION_SERVICE, CONFIG_SERVICE, RAW_QOS,
+    RAW_SERVICE,
 };
 use rascene_proto::status::{DaemonStatus, STATUS_SERVICE};
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
@@ -57,10 +58,11 @@ pub enum NativeKind {
     Status,
     Raw,
     Calibration,
+    Config,
 }
 
 impl NativeKind {
-    pub const ALL: [NativeKind; 7] = [
+    pub const ALL: [NativeKind; 8] = [
         NativeKind::RadioFrame,
         NativeKind::VoxelGrid,
         NativeKind::Points,
@@ -68,6 +70,7 @@ impl NativeKind {
         NativeKind::Status,
         NativeKind::Raw,
         NativeKind::Calibration,
+        NativeKind::Config,
     ];
 
     /// The service name suffix, which is also the topic's.
@@ -80,6 +83,7 @@ impl NativeKind {
             NativeKind::Status => STATUS_SERVICE,
             NativeKind::Raw => RAW_SERVICE,
             NativeKind::Calibration => CALIBRATION_SERVICE,
+            NativeKind::Config => CONFIG_SERVICE,
         }
     }
 
@@ -92,6 +96,7 @@ impl NativeKind {
             NativeKind::Status => "rascene.DaemonStatus",
             NativeKind::Raw => "rascene.RawFrame",
             NativeKind::Calibration => "rascene.Calibration",
+            NativeKind::Config => "rascene.ProcessingConfig",
         }
     }
 
@@ -108,6 +113,7 @@ impl NativeKind {
             NativeKind::Status => DaemonStatus::layout(),
             NativeKind::Raw => RawFrameHeader::layout(),
             NativeKind::Calibration => CalibrationHeader::layout(),
+            NativeKind::Config => ConfigHeader::layout(),
         }
     }
 
@@ -119,7 +125,9 @@ impl NativeKind {
             // `number_of_elements` counts the payload's elements, as for every other kind.
             NativeKind::Cir => serde_json::to_value(complex32_layout()).expect("a layout serialises"),
             NativeKind::Points => serde_json::to_value(Point::layout()).expect("a layout serialises"),
-            NativeKind::Status | NativeKind::Raw | NativeKind::Calibration => serde_json::json!("u8"),
+            NativeKind::Status | NativeKind::Raw | NativeKind::Calibration | NativeKind::Config => {
+                serde_json::json!("u8")
+            }
         };
         serde_json::json!({ "header": self.header_layout(), "payload": { "element": element } }).to_string()
     }
@@ -135,14 +143,14 @@ impl NativeKind {
         match self {
             NativeKind::Status => rascene_proto::status::QOS,
             NativeKind::Raw => RAW_QOS,
-            NativeKind::Calibration => CALIBRATION_QOS,
+            NativeKind::Calibration | NativeKind::Config => CALIBRATION_QOS,
             _ => OutputQos::RADIO_FRAME,
         }
     }
 
-    /// The raw frames and the calibration are recorded with `--raw` only.
+    /// The raw frames, the calibration and the configuration are recorded with `--raw` only.
     fn is_raw(self) -> bool {
-        matches!(self, NativeKind::Raw | NativeKind::Calibration)
+        matches!(self, NativeKind::Raw | NativeKind::Calibration | NativeKind::Config)
     }
 }
 
@@ -286,6 +294,7 @@ fn open_source(
         NativeKind::Status => subscribe::<u8, DaemonStatus>(node, prefix, kind, |h| h.sys_timestamp_ns),
         NativeKind::Raw => subscribe::<u8, RawFrameHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
         NativeKind::Calibration => subscribe::<u8, CalibrationHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
+        NativeKind::Config => subscribe::<u8, ConfigHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
     }
 }
 
@@ -617,10 +626,11 @@ pub enum CalibrationChoice {
     Uncalibrated,
 }
 
-/// `rascene replay --reprocess`: the raw frames through the pipeline `config` describes.
+/// `rascene replay --reprocess`: the raw frames through the pipeline `config` describes, or
+/// with `None` the recorded one (`<prefix>/config`).
 #[derive(Debug, Clone)]
 pub struct Reprocess {
-    pub config: crate::config::DaemonConfig,
+    pub config: Option<crate::config::DaemonConfig>,
     pub calibration: CalibrationChoice,
 }
 
@@ -691,6 +701,7 @@ fn create_sink(prefix: &str, kind: NativeKind, max_message: usize) -> Result<Box
         NativeKind::Status => sink::<u8, DaemonStatus>(prefix, kind, max_message),
         NativeKind::Raw => sink::<u8, RawFrameHeader>(prefix, kind, max_message),
         NativeKind::Calibration => sink::<u8, CalibrationHeader>(prefix, kind, max_message),
+        NativeKind::Config => sink::<u8, ConfigHeader>(prefix, kind, max_message),
     }
 }
 
@@ -748,6 +759,27 @@ impl Recording {
         Ok(Some(kind))
     }
 
+    /// The daemon configuration the recording's raw frames were processed with: its first
+    /// `<prefix>/config` message (the processing sections; the rest takes its defaults).
+    pub fn processing_config(&self) -> Result<crate::config::DaemonConfig, RecordingError> {
+        for message in self.messages()? {
+            let message = message.map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+            if self.native_kind(&message.channel)? != Some(NativeKind::Config) {
+                continue;
+            }
+            let header_size = std::mem::size_of::<ConfigHeader>();
+            let text =
+                message.data.get(header_size..).and_then(|bytes| std::str::from_utf8(bytes).ok()).ok_or_else(|| {
+                    self.format_error(format!("{}: not a configuration message", message.channel.topic))
+                })?;
+            return crate::config::DaemonConfig::from_toml_str(text)
+                .map_err(|e| self.format_error(format!("{}: the recorded configuration: {e}", message.channel.topic)));
+        }
+        Err(self.format_error(
+            "holds no configuration (<prefix>/config; recorded by an older rascene?): pass --config".into(),
+        ))
+    }
+
     /// The native channels, with their message counts and largest message (one pass).
     pub fn native_channels(&self) -> Result<Vec<NativeChannel>, RecordingError> {
         let mut channels: BTreeMap<u16, NativeChannel> = BTreeMap::new();
@@ -787,8 +819,11 @@ struct Reprocessor {
 }
 
 impl Reprocessor {
-    fn new(prefix: &str, reprocess: &Reprocess) -> Result<Reprocessor, RecordingError> {
-        let mut config = reprocess.config.clone();
+    fn new(prefix: &str, reprocess: &Reprocess, recording: &Recording) -> Result<Reprocessor, RecordingError> {
+        let mut config = match &reprocess.config {
+            Some(config) => config.clone(),
+            None => recording.processing_config()?,
+        };
         // The raw frames are the input here, not an output.
         config.outputs.raw.enabled = false;
         config.validate().map_err(|e| RecordingError::Setup(e.to_string()))?;
@@ -807,7 +842,7 @@ impl Reprocessor {
         let grid = config.grid.resolve(&numerology).map_err(|e| RecordingError::Setup(e.to_string()))?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
         let mut tables = crate::outputs::OutputTables::new(&config.outputs, &grid, frame_period_ns);
-        tables.describe_measurement(&numerology, config.sensing.schedule, calibration.as_ref());
+        tables.describe_measurement(&numerology, config.sensing.schedule, calibration.as_ref(), String::new());
         let pipeline = crate::pipeline::Pipeline::from_config(&config, grid, calibration.as_ref());
         let template = crate::daemon::header_template(&pipeline, false, calibration.is_some());
         let publisher = crate::publisher::RadioFramePublisher::new(prefix, pipeline.cells())?;
@@ -927,7 +962,7 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplaySummary, RecordingError> 
                 detail: "holds no raw frames to reprocess: record with rascene record --raw".into(),
             });
         }
-        Some(reprocess) => Some(Reprocessor::new(&options.prefix, reprocess)?),
+        Some(reprocess) => Some(Reprocessor::new(&options.prefix, reprocess, &recording)?),
         None => None,
     };
     // Reprocessing makes the radio frames and their outputs anew, from the raw frames.
@@ -941,6 +976,7 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplaySummary, RecordingError> 
                     | NativeKind::Cir
                     | NativeKind::Raw
                     | NativeKind::Calibration
+                    | NativeKind::Config
             )
     };
     let mut sinks: HashMap<String, Box<dyn NativeSink>> = HashMap::new();

@@ -151,7 +151,7 @@ mod tests {
     use crate::cir::CirHeader;
     use crate::points::{Point, PointsHeader};
     use crate::radio_frame::RadioFrameHeader;
-    use crate::raw::{CalibrationHeader, RawFrameHeader};
+    use crate::raw::{CalibrationHeader, ConfigHeader, RawFrameHeader};
     use crate::status::DaemonStatus;
     use crate::voxel_grid::VoxelGridHeader;
 
@@ -166,6 +166,7 @@ mod tests {
             DaemonStatus::layout(),
             RawFrameHeader::layout(),
             CalibrationHeader::layout(),
+            ConfigHeader::layout(),
         ] {
             layout.check_tiles().unwrap();
             assert!(layout.type_name.starts_with("rascene::"), "{}", layout.type_name);

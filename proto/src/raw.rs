@@ -7,8 +7,11 @@
 //!   (`CALIBRATION.md`), user header [`CalibrationHeader`], history 1: published at start and at
 //!   every reload, so that a recorder joining late gets it at once.
 //!
-//! The Rx burst, the X and the calibration, with the configuration, are everything the
-//! pipeline reads: reprocessing them reproduces the radio frame bit for bit.
+//! - `<prefix>/config`: the sections of the daemon's configuration the pipeline and its outputs
+//!   are built from, as TOML, user header [`ConfigHeader`], history 1, published at start.
+//!
+//! The Rx burst, the X, the calibration and those sections are everything the pipeline reads:
+//! reprocessing them reproduces the radio frame bit for bit.
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -24,6 +27,10 @@ pub const CALIBRATION_VERSION: u32 = 1;
 /// Service name suffixes; the full names are `<prefix>/raw` and `<prefix>/calibration`.
 pub const RAW_SERVICE: &str = "raw";
 pub const CALIBRATION_SERVICE: &str = "calibration";
+pub const CONFIG_SERVICE: &str = "config";
+/// "RSCF".
+pub const CONFIG_MAGIC: u32 = 0x5253_4346;
+pub const CONFIG_VERSION: u32 = 1;
 
 /// A raw frame is about 1 MiB: fewer subscribers and buffered samples than the radio frame
 /// (a recorder or two), so the shared memory stays near 30 MB.
@@ -125,6 +132,37 @@ impl RawFrameHeader {
     /// The payload bytes of a frame that sent `sent_symbols` symbols of exact X.
     pub fn payload_bytes(rx_bytes: usize, sent_symbols: usize, valid_subcarriers: usize) -> usize {
         rx_bytes + 8 * sent_symbols * valid_subcarriers
+    }
+}
+
+crate::described_struct! {
+    /// The header of `<prefix>/config`. 24 bytes, alignment 8, field order fixed.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+    #[type_name("rascene::ConfigHeader")]
+    pub struct ConfigHeader {
+        /// [`CONFIG_MAGIC`].
+        pub magic: u32,
+        /// [`CONFIG_VERSION`].
+        pub version: u32,
+        /// When the daemon started with it, CLOCK_REALTIME, ns.
+        pub sys_timestamp_ns: u64,
+        /// Bytes of TOML in the payload (UTF-8).
+        pub number_of_elements: u32,
+        /// CRC-32 (IEEE) of those bytes.
+        pub crc32: u32,
+    }
+}
+
+impl Default for ConfigHeader {
+    fn default() -> Self {
+        ConfigHeader {
+            magic: CONFIG_MAGIC,
+            version: CONFIG_VERSION,
+            sys_timestamp_ns: 0,
+            number_of_elements: 0,
+            crc32: 0,
+        }
     }
 }
 

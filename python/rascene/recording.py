@@ -52,6 +52,7 @@ POSE_TOPIC = "foxglove/pose"
 
 RAW_MAGIC = 0x52415352  # ASCII "RASR" as a big-endian u32
 CALIBRATION_MAGIC = 0x5253434C  # ASCII "RSCL"
+CONFIG_MAGIC = 0x52534346  # ASCII "RSCF"
 
 _INSTALL_HINT = "pip install 'rascene[recording]'"
 
@@ -66,6 +67,7 @@ class Kind(enum.StrEnum):
     STATUS = "status"
     RAW = "raw"
     CALIBRATION = "calibration"
+    CONFIG = "config"
 
 
 SCHEMA_NAMES: dict[Kind, str] = {
@@ -76,6 +78,7 @@ SCHEMA_NAMES: dict[Kind, str] = {
     Kind.STATUS: "rascene.DaemonStatus",
     Kind.RAW: "rascene.RawFrame",
     Kind.CALIBRATION: "rascene.Calibration",
+    Kind.CONFIG: "rascene.ProcessingConfig",
 }
 _KINDS_BY_SCHEMA = {name: kind for kind, name in SCHEMA_NAMES.items()}
 

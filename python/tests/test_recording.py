@@ -623,6 +623,7 @@ NATIVE_KINDS = [
     Kind.STATUS,
     Kind.RAW,
     Kind.CALIBRATION,
+    Kind.CONFIG,
 ]
 
 
@@ -891,3 +892,19 @@ def test_live_status_subscriber_reads_the_daemons_figures(recorded: LiveRecordin
     assert status.frames_published >= 10
     assert status.flags & (RF_ON | STATUS_SIMULATED) == RF_ON | STATUS_SIMULATED
     assert 40.0 < status.temperature_c < 60.0
+
+
+@live
+def test_live_recorded_configuration_is_the_daemons_processing_sections(
+    recorded: LiveRecording,
+) -> None:
+    import tomllib
+
+    with open_recording(recorded.path) as recording:
+        (message,) = list(recording.messages(kinds=["config"]))
+    text = bytes(message.payload).decode()
+    assert message.header["number_of_elements"] == len(text.encode())
+    sections = tomllib.loads(text)
+    assert {"numerology", "sensing", "grid", "outputs"} <= set(sections)
+    assert "payload" not in sections  # only what the pipeline and its outputs are built from
+    assert sections["outputs"]["raw"]["enabled"] is True

@@ -113,7 +113,12 @@ fn assert_bit_exact(what: &str, received: &[ReceivedFrame], recorded: &BTreeMap<
 fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     let scratch = ScratchDir::new("recording");
     let config = scratch.path().join("rascened.toml");
-    std::fs::write(&config, "[payload]\nenabled = false\n[outputs.raw]\nenabled = true\n").unwrap();
+    // A grid other than the default: reprocessing must take the recorded configuration.
+    std::fs::write(
+        &config,
+        "[payload]\nenabled = false\n[outputs.raw]\nenabled = true\n[grid]\nazimuth_step_deg = 2.0\nrange_max_m = 8.0\n",
+    )
+    .unwrap();
     let scene = scratch.path().join("scene.toml");
     std::fs::write(&scene, "[[point]]\nposition_m = [1.0261, 2.8191, 0.0]\nrcs_dbsm = 10.0\n").unwrap();
     let prefix = unique_prefix("record");
@@ -152,6 +157,7 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     assert_eq!(count(NativeKind::RadioFrame), FRAMES, "{channels:?}");
     assert!(count(NativeKind::Raw) >= FRAMES - 1, "{channels:?}");
     assert_eq!(count(NativeKind::Calibration), 1, "the calibration in effect (none), once: {channels:?}");
+    assert_eq!(count(NativeKind::Config), 1, "the processing configuration, once: {channels:?}");
     assert!(count(NativeKind::VoxelGrid) >= FRAMES - 1 && count(NativeKind::Points) >= FRAMES - 1, "{channels:?}");
 
     // The target at 3.0 m, +20 degrees azimuth is in its place in every recorded frame.
@@ -175,12 +181,18 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     assert!(text.contains(&format!("radio frame {sequence}")), "{text}");
     assert_eq!(png_size(&picture), (800, 450));
 
-    // Reprocessed through the same (default) pipeline with the recorded calibration, at the
-    // recorded pace: identical, and no faster than recorded.
-    let (received, took, text) = replay(&path, &["--reprocess", "--config", config.to_str().unwrap()]);
+    // Reprocessed through the recorded configuration and calibration, at the recorded pace:
+    // identical, and no faster than recorded.
+    let (received, took, text) = replay(&path, &["--reprocess"]);
     assert!(text.contains(&format!("{} frames reprocessed", count(NativeKind::Raw))), "{text}");
     assert_bit_exact("reprocessed", &received, &recorded, FRAMES - 3);
     assert!(took >= span, "replayed in {took:?}, recorded over {span:?}");
+    // Through another configuration (the defaults): another grid.
+    let defaults = scratch.path().join("defaults.toml");
+    std::fs::write(&defaults, "").unwrap();
+    let (received, _, _) = replay(&path, &["--reprocess", "--max-rate", "--config", defaults.to_str().unwrap()]);
+    let recorded_dims = recorded.values().next().unwrap().header.dims;
+    assert!(!received.is_empty() && received.iter().all(|f| f.header.dims != recorded_dims), "{recorded_dims:?}");
 
     // Replayed as recorded, as fast as possible: identical.
     let (received, _, text) = replay(&path, &["--max-rate"]);

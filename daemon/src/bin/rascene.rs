@@ -81,8 +81,8 @@ enum Command {
         /// Reprocess the raw frames (a recording made with --raw).
         #[arg(long)]
         reprocess: bool,
-        /// The daemon configuration whose pipeline reprocesses (default: the built-in defaults,
-        /// as `rascened --sim` without --config).
+        /// The daemon configuration whose pipeline reprocesses (default: the one recorded with
+        /// the raw frames, `<prefix>/config`).
         #[arg(long, value_name = "FILE", requires = "reprocess")]
         config: Option<PathBuf>,
         /// The calibration reprocessed frames get: each frame's recorded one, the
@@ -219,8 +219,8 @@ fn replay(prefix: &str, command: &Command) -> Result<(), String> {
         (false, _) => None,
         (true, config) => Some(Reprocess {
             config: match config {
-                Some(path) => DaemonConfig::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?,
-                None => DaemonConfig::default(),
+                Some(path) => Some(DaemonConfig::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?),
+                None => None,
             },
             calibration: match calibration {
                 CalibrationArg::Recorded => CalibrationChoice::Recorded,

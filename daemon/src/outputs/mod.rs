@@ -21,7 +21,8 @@ use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::points::{Point, PointsHeader, POINTS_SERVICE};
 use rascene_proto::radio_frame::RadioFrameHeader;
 use rascene_proto::raw::{
-    CalibrationHeader, RawFrameHeader, CALIBRATION_QOS, CALIBRATION_SERVICE, RAW_QOS, RAW_SERVICE,
+    CalibrationHeader, ConfigHeader, RawFrameHeader, CALIBRATION_QOS, CALIBRATION_SERVICE, CONFIG_SERVICE, RAW_QOS,
+    RAW_SERVICE,
 };
 use rascene_proto::schedule::FrameSchedule;
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
@@ -84,6 +85,8 @@ pub struct OutputTables {
     window: Option<KeyframeWindow>,
     raw: Option<RawFrameHeader>,
     calibration: Option<Vec<u8>>,
+    /// The processing sections of the configuration, for `<prefix>/config`.
+    processing_config: String,
 }
 
 impl OutputTables {
@@ -117,17 +120,19 @@ impl OutputTables {
             ..CirHeader::default()
         });
         let raw = config.raw.enabled.then(RawFrameHeader::default);
-        OutputTables { cir, voxel_grid, points, window, raw, calibration: None }
+        OutputTables { cir, voxel_grid, points, window, raw, calibration: None, processing_config: String::new() }
     }
 
     /// Tells the CIR and raw headers how the frames are measured, and the raw output the
-    /// calibration the daemon starts with.
+    /// calibration and the configuration (`DaemonConfig::processing_toml`) the daemon starts with.
     pub fn describe_measurement(
         &mut self,
         numerology: &OfdmNumerology,
         schedule: FrameSchedule,
         calibration: Option<&CalibrationTable>,
+        processing_config: String,
     ) {
+        self.processing_config = processing_config;
         let schedule = match schedule {
             FrameSchedule::OneHot => 0,
             FrameSchedule::Hadamard => 1,
@@ -196,7 +201,17 @@ impl OutputTables {
                 );
                 let calibrations =
                     SamplePublisher::create_with_qos(prefix, CALIBRATION_SERVICE, max_calibration, &CALIBRATION_QOS)?;
-                let mut raw = RawOutput { template, frames, calibrations, calibrations_published: 0 };
+                let config = self.processing_config.as_bytes();
+                let configs =
+                    SamplePublisher::create_with_qos(prefix, CONFIG_SERVICE, config.len().max(1), &CALIBRATION_QOS)?;
+                let header = ConfigHeader {
+                    sys_timestamp_ns: crate::stats::unix_time_ns(),
+                    number_of_elements: config.len() as u32,
+                    crc32: crc32fast::hash(config),
+                    ..ConfigHeader::default()
+                };
+                configs.publish_len(config.len(), header, |out, _| copy_into(out, config))?;
+                let mut raw = RawOutput { template, frames, calibrations, configs, calibrations_published: 0 };
                 raw.publish_calibration(self.calibration.as_deref(), 0)?;
                 Some(raw)
             }
@@ -211,6 +226,7 @@ struct RawOutput {
     template: RawFrameHeader,
     frames: SamplePublisher<u8, RawFrameHeader>,
     calibrations: SamplePublisher<u8, CalibrationHeader>,
+    configs: SamplePublisher<u8, ConfigHeader>,
     calibrations_published: u64,
 }
 
@@ -277,7 +293,7 @@ impl Outputs {
         let points = self.points.iter().map(|p| p.publisher.service());
         let window = self.window.iter().map(|w| w.publisher.service());
         let cir = self.cir.iter().map(|c| c.publisher.service());
-        let raw = self.raw.iter().flat_map(|r| [r.frames.service(), r.calibrations.service()]);
+        let raw = self.raw.iter().flat_map(|r| [r.frames.service(), r.calibrations.service(), r.configs.service()]);
         voxel_grid.chain(points).chain(window).chain(cir).chain(raw).map(str::to_string).collect()
     }
 
@@ -301,6 +317,7 @@ impl Outputs {
             RawFrameHeader::payload_bytes(rx.len(), header.sent_symbols as usize, header.valid_subcarriers as usize);
         header.number_of_elements = len as u32;
         raw.calibrations.connect_new_subscribers();
+        raw.configs.connect_new_subscribers();
         raw.frames.publish_len(len, header, |out, _| {
             let (burst, symbols) = out.split_at_mut(rx.len());
             copy_into(burst, rx);
