@@ -539,6 +539,7 @@ pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> 
     let started_unix_ns = crate::stats::unix_time_ns();
 
     let started = Instant::now();
+    let topics: Vec<String> = sources.iter().map(|s| service_name(&options.prefix, s.kind().suffix())).collect();
     let mut message = Vec::new();
     let mut encoded = Vec::new();
     let mut cells = Vec::new();
@@ -547,11 +548,11 @@ pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> 
     let header_bytes = std::mem::size_of::<RadioFrameHeader>();
     'recording: loop {
         let mut received = false;
-        for source in &mut sources {
+        for (source, topic) in sources.iter_mut().zip(&topics) {
             let kind = source.kind();
             while let Some(stamp) = source.receive_into(&mut message)? {
                 received = true;
-                sink.write(&service_name(&options.prefix, kind.suffix()), stamp, &message)?;
+                sink.write(topic, stamp, &message)?;
                 if kind != NativeKind::RadioFrame {
                     continue;
                 }
@@ -571,10 +572,12 @@ pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> 
                 });
                 if options.frames.is_some_and(|n| sink.summary.frames >= n) {
                     // The last frame's outputs were published before it: record those waiting.
-                    for other in sources.iter_mut().filter(|s| s.kind() != NativeKind::RadioFrame) {
-                        let topic = service_name(&options.prefix, other.kind().suffix());
+                    for (other, topic) in sources.iter_mut().zip(&topics) {
+                        if other.kind() == NativeKind::RadioFrame {
+                            continue;
+                        }
                         while let Some(stamp) = other.receive_into(&mut message)? {
-                            sink.write(&topic, stamp, &message)?;
+                            sink.write(topic, stamp, &message)?;
                         }
                     }
                     break 'recording;
@@ -709,6 +712,8 @@ fn create_sink(prefix: &str, kind: NativeKind, max_message: usize) -> Result<Box
 pub struct Recording {
     path: PathBuf,
     map: memmap2::Mmap,
+    /// [`Recording::native_kind`] per channel id, checked once.
+    kinds: std::cell::RefCell<HashMap<u16, Option<NativeKind>>>,
 }
 
 /// A native channel of a recording.
@@ -728,7 +733,7 @@ impl Recording {
         // file that is still being written (record finishes the file before it exits).
         let map = unsafe { memmap2::Mmap::map(&file) }
             .map_err(|source| RecordingError::Io { path: path.to_path_buf(), source })?;
-        Ok(Recording { path: path.to_path_buf(), map })
+        Ok(Recording { path: path.to_path_buf(), map, kinds: Default::default() })
     }
 
     fn format_error(&self, detail: String) -> RecordingError {
@@ -740,9 +745,18 @@ impl Recording {
         mcap::MessageStream::new(&self.map).map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })
     }
 
-    /// The kind of a native channel, checking that its schema is this build's layout; `None`
-    /// for the Foxglove channels.
+    /// The kind of a native channel, checking (once per channel) that its schema is this
+    /// build's layout; `None` for the Foxglove channels.
     pub fn native_kind(&self, channel: &mcap::Channel) -> Result<Option<NativeKind>, RecordingError> {
+        if let Some(kind) = self.kinds.borrow().get(&channel.id) {
+            return Ok(*kind);
+        }
+        let kind = self.check_native_kind(channel)?;
+        self.kinds.borrow_mut().insert(channel.id, kind);
+        Ok(kind)
+    }
+
+    fn check_native_kind(&self, channel: &mcap::Channel) -> Result<Option<NativeKind>, RecordingError> {
         if channel.message_encoding != NATIVE_MESSAGE_ENCODING {
             return Ok(None);
         }
@@ -979,15 +993,17 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplaySummary, RecordingError> 
                     | NativeKind::Config
             )
     };
-    let mut sinks: HashMap<String, Box<dyn NativeSink>> = HashMap::new();
+    // Per recorded topic: the publisher, and the service it publishes on.
+    let mut sinks: HashMap<String, (Box<dyn NativeSink>, String)> = HashMap::new();
     let mut summary = ReplaySummary::default();
     for channel in &channels {
         if replaced(channel.kind) {
             continue;
         }
         let service = service_name(&options.prefix, channel.kind.suffix());
-        sinks.insert(channel.topic.clone(), create_sink(&options.prefix, channel.kind, channel.max_message_bytes)?);
-        summary.published.insert(service, 0);
+        let sink = create_sink(&options.prefix, channel.kind, channel.max_message_bytes)?;
+        summary.published.insert(service.clone(), 0);
+        sinks.insert(channel.topic.clone(), (sink, service));
     }
     if let Some(r) = &reprocessor {
         summary.reprocessed_into = r.services();
@@ -1024,9 +1040,9 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplaySummary, RecordingError> 
                 _ => {}
             }
         }
-        if let Some(sink) = sinks.get(&message.channel.topic) {
+        if let Some((sink, service)) = sinks.get(&message.channel.topic) {
             sink.publish_bytes(&message.data)?;
-            *summary.published.entry(service_name(&options.prefix, kind.suffix())).or_default() += 1;
+            *summary.published.get_mut(service).expect("counted with its sink") += 1;
         }
     }
     summary.seconds = started.elapsed().as_secs_f64();
