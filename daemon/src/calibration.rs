@@ -43,6 +43,8 @@ pub struct PairSpectra {
     spectrum: Vec<Complex32>,
     scratch: Vec<Complex32>,
     sums: Vec<Complex64>,
+    /// Per pair: the sum over frames and valid subcarriers of |H_p(i)|^2, for the frames' scatter.
+    power_sums: Vec<f64>,
     frames: u32,
 }
 
@@ -67,6 +69,7 @@ impl PairSpectra {
             scratch: vec![Complex32::new(0.0, 0.0); fft.get_inplace_scratch_len()],
             fft,
             sums: vec![Complex64::new(0.0, 0.0); PAIRS * numerology.valid_subcarriers],
+            power_sums: vec![0.0; PAIRS],
             frames: 0,
         }
     }
@@ -83,10 +86,14 @@ impl PairSpectra {
             self.fft.process_with_scratch(&mut self.spectrum, &mut self.scratch);
             let sums = &mut self.sums[pair * valid..(pair + 1) * valid];
             let inverse_x = &self.inverse_x[s * valid..(s + 1) * valid];
+            let mut power = 0.0;
             for ((sum, &bin), inv) in sums.iter_mut().zip(&self.valid_bins).zip(inverse_x) {
                 let h = self.spectrum[bin] * inv;
-                *sum += Complex64::new(h.re as f64, h.im as f64);
+                let h = Complex64::new(h.re as f64, h.im as f64);
+                *sum += h;
+                power += h.norm_sqr();
             }
+            self.power_sums[pair] += power;
         }
         self.frames += 1;
     }
@@ -100,6 +107,54 @@ impl PairSpectra {
         let n = self.frames.max(1) as f64;
         self.sums.iter().map(|s| s / n).collect()
     }
+
+    /// Per pair, the power of one frame's noise: the frames' scatter about their mean, E|H - mean|^2
+    /// over frames and subcarriers (with Bessel's correction). `None` with fewer than two frames.
+    pub fn noise_power(&self) -> Option<Vec<f64>> {
+        if self.frames < 2 {
+            return None;
+        }
+        let (n, valid) = (self.frames as f64, self.valid_bins.len());
+        let noise = self
+            .sums
+            .chunks_exact(valid)
+            .zip(&self.power_sums)
+            .map(|(sums, &power)| {
+                let coherent: f64 = sums.iter().map(|s| (s / n).norm_sqr()).sum();
+                ((power / n - coherent) / valid as f64 * n / (n - 1.0)).max(0.0)
+            })
+            .collect();
+        Some(noise)
+    }
+}
+
+/// The median of `values` (the lower middle one for an even count); `values` is reordered.
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[(values.len() - 1) / 2]
+}
+
+/// A working board's Tx->Rx leakage stands at least this far above the noise left in the
+/// background (one frame's noise over the frames averaged) in the median pair, as the bring-up
+/// check asks of every pair: a background below it was measured with RF off or a broken chain.
+pub const MIN_LEAKAGE_OVER_NOISE_DB: f64 = crate::bringup::MIN_PAIR_POWER_OVER_NOISE_DB;
+/// The reflector, background removed, must stand this far above the noise of its fitted pair
+/// gains (one frame's noise over the frames and subcarriers averaged into each): 20 dB keeps
+/// each gain's phase error under 0.1 rad. A "reflector" of noise sits near 0 dB.
+pub const MIN_REFLECTOR_OVER_NOISE_DB: f64 = 20.0;
+/// The reflector model must explain the measurement to this residual at least, dB.
+pub const MAX_FIT_RESIDUAL_DB: f64 = -10.0;
+/// The Tx->Rx delay a board can have: the converter and FPGA latency is causal (a small negative
+/// tolerance for the estimate's scatter) and far below 100 ns. A fit outside fitted something
+/// else than the reflector (e.g. the leakage: -2 d / c).
+pub const TX_RX_DELAY_RANGE_S: (f64, f64) = (-1e-9, 100e-9);
+/// Frames a capture may lose (faults and gaps in the frame counter), as a fraction of the frames
+/// it averages; at least one is always allowed.
+pub const MAX_LOST_FRACTION: f64 = 0.1;
+
+/// The most frames a capture of `frames` may lose.
+pub fn max_lost_frames(frames: u32) -> u32 {
+    ((frames as f64 * MAX_LOST_FRACTION).floor() as u32).max(1)
 }
 
 /// The result of a reflector measurement.
@@ -227,10 +282,32 @@ pub fn run(
     }
     let spectra = capture(config, setup, frames).map_err(|e| e.to_string())?;
     let mut mean = spectra.mean();
+    let noise = spectra.noise_power().ok_or_else(|| {
+        format!(
+            "--calibration-frames {frames}: a calibration needs at least 2 frames to tell the signal from the noise"
+        )
+    })?;
     let valid = numerology.valid_subcarriers;
     let now_ns = crate::stats::unix_time_ns();
     match step {
         CalibrationStep::Background => {
+            let frames_averaged = spectra.frames() as f64;
+            let mut leakage_over_noise: Vec<f64> = mean
+                .chunks_exact(valid)
+                .zip(&noise)
+                .map(|(h, &noise)| {
+                    let power = h.iter().map(|v| v.norm_sqr()).sum::<f64>() / valid as f64;
+                    10.0 * (power / (noise / frames_averaged).max(f64::MIN_POSITIVE)).log10()
+                })
+                .collect();
+            let median_db = median(&mut leakage_over_noise);
+            if median_db < MIN_LEAKAGE_OVER_NOISE_DB {
+                return Err(format!(
+                    "no file written: the background's Tx->Rx leakage is {median_db:.1} dB over its noise in the median \
+                     pair, below the {MIN_LEAKAGE_OVER_NOISE_DB} dB of any working board (RF off, or a broken chain?)"
+                ));
+            }
+            info!("background: leakage {median_db:.1} dB over its noise in the median pair");
             table.background = mean.iter().map(|h| Complex32::new(h.re as f32, h.im as f32)).collect();
             table.flags |= HAS_BACKGROUND;
             table.background_frames = spectra.frames();
@@ -251,12 +328,38 @@ pub fn run(
                 fit.gain_spread_db,
                 fit.residual_db
             );
-            if fit.residual_db > -10.0 {
-                warn!(
-                    "the reflector model explains the measurement poorly (residual {:.1} dB): is the reflector at \
-                     {position_m:?} m, alone, and the background measured?",
+            let mut noise = noise;
+            let averaged = spectra.frames() as f64 * valid as f64;
+            let gain_noise_db = 10.0 * (median(&mut noise) / averaged).max(f64::MIN_POSITIVE).log10();
+            let reflector_over_noise_db = 20.0 * fit.rms_pair_gain.max(f64::MIN_POSITIVE).log10() - gain_noise_db;
+            info!("reflector: {reflector_over_noise_db:.1} dB over the noise of its fitted pair gains");
+            let refusal = if reflector_over_noise_db < MIN_REFLECTOR_OVER_NOISE_DB {
+                Some(format!(
+                    "the reflector is {reflector_over_noise_db:.1} dB over the noise, below \
+                     {MIN_REFLECTOR_OVER_NOISE_DB} dB"
+                ))
+            } else if fit.residual_db > MAX_FIT_RESIDUAL_DB {
+                Some(format!(
+                    "the reflector model explains the measurement poorly (residual {:.1} dB, limit \
+                     {MAX_FIT_RESIDUAL_DB} dB)",
                     fit.residual_db
-                );
+                ))
+            } else if !(TX_RX_DELAY_RANGE_S.0..=TX_RX_DELAY_RANGE_S.1).contains(&fit.tx_rx_delay_s) {
+                Some(format!(
+                    "the fitted Tx->Rx delay {:.2} ns is outside the {:.0} to {:.0} ns a board can have (the fit \
+                     locked on something else than the reflector, e.g. the leakage)",
+                    fit.tx_rx_delay_s * 1e9,
+                    TX_RX_DELAY_RANGE_S.0 * 1e9,
+                    TX_RX_DELAY_RANGE_S.1 * 1e9
+                ))
+            } else {
+                None
+            };
+            if let Some(reason) = refusal {
+                return Err(format!(
+                    "no file written: {reason}. Is the reflector at {position_m:?} m, alone in front of the array, and \
+                     the background of this board passed with --background?"
+                ));
             }
             table.flags |= HAS_PAIR_GAINS;
             table.tx_rx_delay_s = fit.tx_rx_delay_s;
@@ -311,10 +414,39 @@ pub fn capture_on(
     board.arm(first).map_err(|f| f.error)?;
     board.start(rf)?;
     let timeout = Duration::from_secs_f64(3.0 / numerology.frame_rate_hz).max(Duration::from_millis(300));
-    let (mut clipped, mut failed) = (0u32, 0u32);
-    while spectra.frames() < frames {
+    let (mut clipped, mut failed, mut lost) = (0u32, 0u32, 0u64);
+    let mut last_counter: Option<u64> = None;
+    let max_lost = max_lost_frames(frames) as u64;
+    let result = loop {
+        if spectra.frames() >= frames {
+            break Ok(());
+        }
+        if lost + failed as u64 > max_lost {
+            break Err(DaemonError::Calibration(format!(
+                "{} of the frames were lost ({failed} faults, {lost} missing from the frame counter), more than the {max_lost} \
+                 a capture of {frames} may lose",
+                lost + failed as u64
+            )));
+        }
         match board.wait_frame(timeout) {
             Ok(frame) => {
+                let info = frame.info;
+                if let Some(last) = last_counter {
+                    lost += info.frame_counter.saturating_sub(last + 1);
+                }
+                last_counter = Some(info.frame_counter);
+                let rf_as_asked = if rf { info.rf_on_throughout() } else { info.rf_off_throughout() };
+                if !rf_as_asked {
+                    board.arm(frame.buffer).map_err(|f| f.error)?;
+                    break Err(DaemonError::Calibration(format!(
+                        "RF was {} for {} of the {} symbols of frame {} (the FPGA watchdog fired, or RF was switched): \
+                         the capture does not measure what it should",
+                        if rf { "on" } else { "off" },
+                        if rf { info.rf_symbols } else { info.symbols - info.rf_symbols },
+                        info.symbols,
+                        info.frame_counter
+                    )));
+                }
                 let spare = rx_buffers.pop();
                 if frame.info.clipped_samples > 0 {
                     clipped += 1;
@@ -333,25 +465,29 @@ pub fn capture_on(
             Err(fault) => {
                 failed += 1;
                 warn!("calibration frame lost: {}", fault.error);
-                if failed > frames.max(10) {
-                    return Err(DaemonError::TooManyFaults { consecutive: failed, last: fault.error.to_string() });
-                }
                 if let Some(buffer) = fault.buffer {
                     board.arm(buffer).map_err(|f| f.error)?;
                 }
             }
         }
         if clipped > frames.max(10) {
-            return Err(DaemonError::Hardware(format!(
+            break Err(DaemonError::Hardware(format!(
                 "{clipped} frames clipped at the ADC: lower the Tx power or move the reflector farther"
             )));
         }
-    }
+    };
+    let rf_stayed_on = !rf || board.rf_on();
     board.rf_off();
     board.stop();
     // The armed buffer comes back with the stopped DMA (`stop` resets it).
     if let Some(buffer) = board.take_armed() {
         rx_buffers.push(buffer);
+    }
+    result?;
+    if !rf_stayed_on {
+        return Err(DaemonError::Calibration(
+            "RF went off during the capture (the FPGA watchdog fired): the capture is not trusted".into(),
+        ));
     }
     if clipped + failed > 0 {
         warn!(clipped, failed, "frames left out of the capture");

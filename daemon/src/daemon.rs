@@ -20,7 +20,8 @@ use std::time::Instant;
 use crossbeam_channel::{bounded, Receiver, Sender, TryRecvError};
 use rascene_driver::{Board, BoardConfig, CommParts, CommTx, DmaBuffer, DriverError, FrameInfo};
 use rascene_proto::radio_frame::{
-    RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_PAYLOAD, FLAG_POSE_VALID, FLAG_SIMULATED,
+    RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_INCOMPLETE, FLAG_PAYLOAD, FLAG_POSE_VALID, FLAG_RF_OFF,
+    FLAG_SIMULATED,
 };
 use thiserror::Error;
 use tracing::{error, info, warn};
@@ -533,11 +534,10 @@ fn acquisition_loop(
         match board.wait_frame(timing.frame_timeout) {
             Ok(frame) => {
                 consecutive_faults = 0;
-                // The frame's burst went out whole only if RF was on throughout: only this
-                // thread turns it back on, after a frame, so RF on now means on all along.
+                // The core latched whether RF was on for every symbol of the burst.
                 let mut sent_burst = armed_burst.take();
                 if let Some(burst) = sent_burst.as_mut() {
-                    burst.aired = board.rf_on();
+                    burst.aired = frame.info.rf_on_throughout();
                 }
                 let next = match free.try_recv() {
                     Ok(next) => Some(next),
@@ -639,6 +639,18 @@ fn arm(board: &mut Board, rx: Box<dyn DmaBuffer>, burst: &Option<SensingBurst>) 
     board.arm_with_burst(rx, burst.as_ref().map(|b| &*b.buffer)).map_err(|f| f.error.into())
 }
 
+/// The header bits that say a frame is not a measurement of the scene: RF off for its whole burst
+/// ([`FLAG_RF_OFF`]), or for part of it ([`FLAG_INCOMPLETE`]).
+pub(crate) fn measurement_flags(info: &FrameInfo) -> u64 {
+    if info.rf_off_throughout() {
+        FLAG_RF_OFF
+    } else if !info.rf_on_throughout() {
+        FLAG_INCOMPLETE
+    } else {
+        0
+    }
+}
+
 /// What the pipeline reads of one frame.
 pub(crate) struct Measured<'a> {
     /// The Rx burst.
@@ -664,6 +676,11 @@ pub(crate) fn process_and_publish(
         let s = pipeline.process_sent(measured.rx, measured.sent, cells);
         h.peak = s.peak;
         h.noise_floor = s.noise_floor;
+        if s.peak == 0.0 {
+            // Not a sample of noise in the whole burst: a live receiver always digitises some, so
+            // the buffer was never written.
+            h.flags |= FLAG_INCOMPLETE;
+        }
         finish_header(h);
         // SAFETY: `Pipeline::process` writes every cell (its contract, checked by its
         // tests), and `MaybeUninit<f32>` has the layout of `f32`.
@@ -717,6 +734,7 @@ fn processing_loop(
         if info.clipped_samples > 0 {
             header.flags |= FLAG_ADC_CLIPPED;
         }
+        header.flags |= measurement_flags(&info);
         if burst.is_some() {
             header.flags |= FLAG_PAYLOAD;
         }

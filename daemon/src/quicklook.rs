@@ -17,10 +17,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use rascene_proto::geometry::direction;
 use rascene_proto::points::Point;
-use rascene_proto::radio_frame::{
-    RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_INCOMPLETE, FLAG_PAYLOAD, FLAG_POSE_VALID,
-    FLAG_SIMULATED, MAGIC, VERSION,
-};
+use rascene_proto::radio_frame::{RadioFrameHeader, FLAG_NAMES, FLAG_POSE_VALID, MAGIC, VERSION};
 use thiserror::Error;
 
 use crate::dsp::grid::{Grid, HeaderGridError};
@@ -535,20 +532,10 @@ fn equal_scale_ranges(
     (centre_x - span_x / 2.0..centre_x + span_x / 2.0, bottom..bottom + span_y)
 }
 
-/// Names of the radio frame's flag bits, in the order the title lists them.
-const FLAG_NAMES: [(u64, &str); 6] = [
-    (FLAG_SIMULATED, "simulated"),
-    (FLAG_CALIBRATED, "calibrated"),
-    (FLAG_POSE_VALID, "pose valid"),
-    (FLAG_PAYLOAD, "payload"),
-    (FLAG_ADC_CLIPPED, "ADC clipped"),
-    (FLAG_INCOMPLETE, "incomplete"),
-];
-
 /// The flags spelled out, unknown bits by number.
 fn flag_names(flags: u64) -> String {
     let mut names: Vec<String> =
-        FLAG_NAMES.iter().filter(|(bit, _)| flags & bit != 0).map(|(_, name)| name.to_string()).collect();
+        FLAG_NAMES.iter().filter(|(bit, _)| flags & bit != 0).map(|(_, name)| name.replace('_', " ")).collect();
     let known = FLAG_NAMES.iter().fold(0, |all, (bit, _)| all | bit);
     names.extend((0..64).filter(|b| (flags & !known) & (1 << b) != 0).map(|b| format!("bit {b}")));
     if names.is_empty() {
@@ -659,6 +646,7 @@ fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, QuicklookE
 mod tests {
     use super::*;
     use plotters::coord::ReverseCoordTranslate;
+    use rascene_proto::radio_frame::{FLAG_ADC_CLIPPED, FLAG_SIMULATED};
 
     const DIMS: [u32; 3] = [64, 5, 31];
     const TARGET_CELL: (usize, usize, usize) = (25, 3, 25);
@@ -920,7 +908,7 @@ mod tests {
             "radio frame #1234",
             "2023-11-14 22:13:20.123 UTC",
             "board clock 5.250000 s",
-            "flags 0x215: simulated, pose valid, ADC clipped, bit 9",
+            "flags 0x215: pose valid, adc clipped, simulated, bit 9",
             "at (1.00, -2.50, 0.25) m",
         ] {
             assert!(identity.contains(want), "{want:?} not in {identity:?}");

@@ -27,7 +27,9 @@ use rascene_proto::cir::{CirHeader, CIR_SERVICE};
 use rascene_proto::geometry::direction;
 use rascene_proto::layout::{Described, StructLayout};
 use rascene_proto::points::{Point, PointsHeader, POINTS_SERVICE};
-use rascene_proto::radio_frame::{service_name, OutputQos, RadioFrameHeader, FLAG_POSE_VALID, RADIO_FRAME_SERVICE};
+use rascene_proto::radio_frame::{
+    service_name, OutputQos, RadioFrameHeader, FLAG_NAMES, FLAG_POSE_VALID, RADIO_FRAME_SERVICE,
+};
 use rascene_proto::raw::{
     CalibrationHeader, ConfigHeader, RawFrameHeader, CALIBRATION_QOS, CALIBRATION_SERVICE, CONFIG_SERVICE, RAW_QOS,
     RAW_SERVICE,
@@ -129,7 +131,22 @@ impl NativeKind {
                 serde_json::json!("u8")
             }
         };
-        serde_json::json!({ "header": self.header_layout(), "payload": { "element": element } }).to_string()
+        let mut schema = serde_json::json!({ "header": self.header_layout(), "payload": { "element": element } });
+        if self.has_radio_frame_flags() {
+            // The header's `flags` are the radio frame's: their bits, by name.
+            let bits: serde_json::Map<String, serde_json::Value> =
+                FLAG_NAMES.iter().map(|&(bit, name)| (name.to_string(), bit.into())).collect();
+            schema["flags"] = bits.into();
+        }
+        schema.to_string()
+    }
+
+    /// The header's `flags` field holds the radio frame's `FLAG_*` bits.
+    fn has_radio_frame_flags(self) -> bool {
+        matches!(
+            self,
+            NativeKind::RadioFrame | NativeKind::VoxelGrid | NativeKind::Points | NativeKind::Cir | NativeKind::Raw
+        )
     }
 
     /// Whether `schema` (a recording's) is this build's schema of the kind: the same JSON value,

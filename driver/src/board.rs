@@ -36,10 +36,11 @@ pub struct BoardIdentity {
     pub temperature_c: f64,
 }
 
-/// Metadata of one completed frame.
+/// Metadata of one completed frame, all of it latched by the core for the frame whose burst the
+/// buffer holds (DONE_*), never read from the registers that follow the latest frame start.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct FrameInfo {
-    /// The sensing core's frame counter.
+    /// The sensing core's frame counter: strictly increasing from frame to frame.
     pub frame_counter: u64,
     /// Frame start, board clock, ns.
     pub hw_timestamp_ns: u64,
@@ -49,6 +50,21 @@ pub struct FrameInfo {
     pub clipped_samples: u32,
     /// Interrupts that fired while this one was awaited but were not seen.
     pub missed_interrupts: u32,
+    /// Symbols of the burst, and those of them aired with RF on (DONE_RF_SYMBOLS).
+    pub symbols: u32,
+    pub rf_symbols: u32,
+}
+
+impl FrameInfo {
+    /// RF was on for every symbol of the burst: the frame measured the scene.
+    pub fn rf_on_throughout(&self) -> bool {
+        self.rf_symbols == self.symbols
+    }
+
+    /// RF was off for every symbol of the burst: the receiver digitised noise only.
+    pub fn rf_off_throughout(&self) -> bool {
+        self.rf_symbols == 0
+    }
 }
 
 /// A completed frame: the Rx burst in its buffer, back in the CPU's hands.
@@ -102,6 +118,9 @@ pub struct Board {
     identity: BoardIdentity,
     frame_bytes: usize,
     last_irq_count: Option<u32>,
+    /// The counter of the last frame delivered: a completion must be newer.
+    last_frame_counter: u64,
+    symbols_per_frame: u32,
     counters: DriverCounters,
 }
 
@@ -120,7 +139,7 @@ impl Board {
         }
         let version = core.read32(core::VERSION);
         let (major, minor) = ((version >> 16) as u16, version as u16);
-        if major != core::VERSION_MAJOR {
+        if major != core::VERSION_MAJOR || minor < core::VERSION_MINOR_FRAME_LATCH {
             return Err(DriverError::WrongVersion {
                 expected_major: core::VERSION_MAJOR,
                 found_major: major,
@@ -142,6 +161,8 @@ impl Board {
             identity: BoardIdentity { core_version: version, chip_id, temperature_c },
             frame_bytes: 0,
             last_irq_count: None,
+            last_frame_counter: 0,
+            symbols_per_frame: 0,
             counters: DriverCounters::default(),
         };
         board.core.write32(core::CONTROL, core::CONTROL_SOFT_RESET);
@@ -216,6 +237,7 @@ impl Board {
             return Err(DriverError::BufferTooSmall { have: self.tx_buffer.len(), need: frame_bytes });
         }
         self.frame_bytes = frame_bytes;
+        self.symbols_per_frame = n.symbols_per_frame as u32;
 
         let mut tx_beams = config.schedule.tx_beams();
         let comm_beam_index = tx_beams.len();
@@ -453,6 +475,24 @@ impl Board {
                 return Err(self.reset_and_return(DriverError::Dma { channel, status }));
             }
         }
+        let s2mm_status = self.dma.read32(S2MM.status);
+        let frame_counter = read64(&**c, core::DONE_FRAME_COUNT_LO, core::DONE_FRAME_COUNT_HI);
+        if s2mm_status & dma::DMASR_IDLE == 0 || frame_counter <= self.last_frame_counter {
+            // FRAME_DONE that our transfer did not see through (it is still running), or the
+            // latch of a frame already delivered: the buffer does not hold a new frame. One that
+            // is still running stays armed for the next frame start; an idle one is reset.
+            self.counters.core_errors += 1;
+            let error = DriverError::StaleCompletion {
+                counter: frame_counter,
+                last: self.last_frame_counter,
+                status: s2mm_status,
+            };
+            if s2mm_status & dma::DMASR_IDLE == 0 {
+                warn!("{error}");
+                return Err(FrameFault { error, buffer: None });
+            }
+            return Err(self.reset_and_return(error));
+        }
         let received = self.dma.read32(S2MM.length) as usize;
         self.dma.write32(S2MM.status, dma::DMASR_IRQS);
         self.dma.write32(MM2S.status, dma::DMASR_IRQS);
@@ -461,8 +501,8 @@ impl Board {
             return Err(self.reset_and_return(DriverError::ShortTransfer { expected: self.frame_bytes, received }));
         }
 
-        let frame_counter = read64(&**c, core::FRAME_COUNT_LO, core::FRAME_COUNT_HI);
-        let hw_timestamp_ns = read64(&**c, core::FRAME_TIMESTAMP_LO, core::FRAME_TIMESTAMP_HI);
+        let hw_timestamp_ns = read64(&**c, core::DONE_TIMESTAMP_LO, core::DONE_TIMESTAMP_HI);
+        let rf_symbols = c.read32(core::DONE_RF_SYMBOLS).min(self.symbols_per_frame);
         let board_now_ns = read64(&**c, core::BOARD_TIME_LO, core::BOARD_TIME_HI);
         let sys_now_ns = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
         let clipped_samples = c.read32(core::ADC_CLIP_COUNT);
@@ -472,6 +512,7 @@ impl Board {
         if let Err(e) = buffer.sync_for_cpu(0, self.frame_bytes) {
             return Err(FrameFault { error: DriverError::Sync(e), buffer: Some(buffer) });
         }
+        self.last_frame_counter = frame_counter;
         self.counters.frames += 1;
         if clipped_samples > 0 {
             self.counters.clipped_frames += 1;
@@ -484,6 +525,8 @@ impl Board {
                 sys_timestamp_ns,
                 clipped_samples,
                 missed_interrupts: missed,
+                symbols: self.symbols_per_frame,
+                rf_symbols,
             },
         })
     }

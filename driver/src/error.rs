@@ -12,7 +12,8 @@ pub enum DriverError {
     WrongBitstream { expected: u32, found: u32 },
     #[error(
         "the sensing core speaks register map {found_major}.{found_minor}, this software needs major version \
-         {expected_major} (any minor)"
+         {expected_major} (minor {} or later)",
+        rascene_proto::regmap::core::VERSION_MINOR_FRAME_LATCH
     )]
     WrongVersion { expected_major: u16, found_major: u16, found_minor: u16 },
     #[error(
@@ -47,6 +48,11 @@ pub enum DriverError {
     Dma { channel: &'static str, status: u32 },
     #[error("frame dropped by the sensing core: ERROR register {error:#x} ({})", crate::board::describe_core_error(*.error))]
     CoreError { error: u32 },
+    #[error(
+        "the sensing core signalled a completed frame that is not newer than the last one delivered \
+         (DONE_FRAME_COUNT {counter}, last {last}, S2MM DMASR {status:#010x}): a stale completion, dropped"
+    )]
+    StaleCompletion { counter: u64, last: u64, status: u32 },
     #[error("short transfer: the S2MM channel received {received} bytes of a {expected}-byte frame")]
     ShortTransfer { expected: usize, received: usize },
     #[error("the AXI DMA did not come out of reset: DMACR bit 2 stays set")]

@@ -353,6 +353,12 @@ struct CoreRegisters {
     comm_active: bool,
     /// Board time of the next frame start while the trigger runs.
     next_frame_ticks: u64,
+    /// The completed frame (DONE_*): latched with FRAME_DONE from the frame start it belongs to.
+    done_frame_count: u64,
+    done_timestamp_ns: u64,
+    done_rf_symbols: u32,
+    done_frame_count_hi_latch: u32,
+    done_timestamp_hi_latch: u32,
 }
 
 impl CoreRegisters {
@@ -386,6 +392,11 @@ impl CoreRegisters {
             comm_symbols_hi_latch: 0,
             comm_active: false,
             next_frame_ticks: 0,
+            done_frame_count: 0,
+            done_timestamp_ns: 0,
+            done_rf_symbols: 0,
+            done_frame_count_hi_latch: 0,
+            done_timestamp_hi_latch: 0,
         }
     }
 
@@ -505,6 +516,9 @@ impl BoardState {
         self.core.irq_status = 0;
         self.core.frame_count = 0;
         self.core.frame_timestamp_ns = 0;
+        self.core.done_frame_count = 0;
+        self.core.done_timestamp_ns = 0;
+        self.core.done_rf_symbols = 0;
         self.core.adc_clip_count = 0;
         self.core.adc_clipped = false;
         self.core.frames_dropped = 0;
@@ -599,6 +613,11 @@ impl BoardState {
             regs::COMM_BEAM => c.comm_beam,
             regs::COMM_SYMBOLS_LO => latch_low(c.comm_symbols, &mut c.comm_symbols_hi_latch),
             regs::COMM_SYMBOLS_HI => c.comm_symbols_hi_latch,
+            regs::DONE_FRAME_COUNT_LO => latch_low(c.done_frame_count, &mut c.done_frame_count_hi_latch),
+            regs::DONE_FRAME_COUNT_HI => c.done_frame_count_hi_latch,
+            regs::DONE_TIMESTAMP_LO => latch_low(c.done_timestamp_ns, &mut c.done_timestamp_hi_latch),
+            regs::DONE_TIMESTAMP_HI => c.done_timestamp_hi_latch,
+            regs::DONE_RF_SYMBOLS => c.done_rf_symbols,
             o if sequencer_slot(o).is_some() => {
                 let (entry, word) = sequencer_slot(o).expect("checked by the guard");
                 c.sequencer[entry][word]
@@ -932,8 +951,12 @@ impl BoardState {
             }));
             burst
         });
+        let rf_symbols = if radiating_from.is_some() { shape.symbols as u32 } else { 0 };
         Some(FrameStart {
             peer_burst,
+            frame_count: self.core.frame_count,
+            timestamp_ns: self.core.frame_timestamp_ns,
+            rf_symbols,
             complete: tx_armed && rx.is_some(),
             mm2s_generation: tx_armed.then_some(self.mm2s.generation),
             s2mm_generation: rx.is_some().then_some(self.s2mm.generation),
@@ -953,15 +976,19 @@ impl BoardState {
         self.core.frame_active = false;
         self.comm_changed = true;
         let burst = start.job.shape.burst_bytes() as u32;
-        let fault = if start.complete { self.pending_faults.pop_front() } else { None };
-        let mut frame_done = start.complete;
+        // A DMA reset (or a stop) during the burst replaced the S2MM transfer of the frame start:
+        // the rest of the burst is discarded and the frame does not complete (REGISTER_MAP.md).
+        let s2mm_holds_burst = start.s2mm_generation == Some(self.s2mm.generation) && self.s2mm.transfer.is_some();
+        let complete = start.complete && s2mm_holds_burst;
+        let fault = if complete { self.pending_faults.pop_front() } else { None };
+        let mut frame_done = complete;
         if let Some(generation) = start.mm2s_generation {
             match fault {
                 Some(Fault::TxDmaError { error }) => self.mm2s.fail(error.dmasr_bit()),
                 _ => self.mm2s.finish(generation, burst),
             }
         }
-        if let Some(generation) = start.s2mm_generation {
+        if let Some(generation) = start.s2mm_generation.filter(|_| s2mm_holds_burst) {
             match fault {
                 Some(Fault::RxDmaError { error }) => self.s2mm.fail(error.dmasr_bit()),
                 Some(Fault::MissingTlast) => {
@@ -978,6 +1005,9 @@ impl BoardState {
             if let Some(Fault::MissedInterrupts { count }) = fault {
                 self.uio.count = self.uio.count.wrapping_add(count);
             }
+            self.core.done_frame_count = start.frame_count;
+            self.core.done_timestamp_ns = start.timestamp_ns;
+            self.core.done_rf_symbols = start.rf_symbols;
             self.core.irq_status |= regs::IRQ_FRAME_DONE;
             self.update_interrupt();
         }
@@ -1041,6 +1071,13 @@ struct FrameStart {
     job: FrameJob,
     /// The radiated burst for the peer (its bytes still to be read), when a peer listens.
     peer_burst: Option<SensingBurst>,
+    /// The frame counter and FRAME_TIMESTAMP of this frame start, latched into DONE_* when it
+    /// completes (later frame starts move FRAME_COUNT on meanwhile).
+    frame_count: u64,
+    timestamp_ns: u64,
+    /// Symbols of the burst aired with RF on: the simulated RF state is taken at the frame start
+    /// and holds for the burst, so all of them or none.
+    rf_symbols: u32,
     /// Both channels held a complete frame: FRAME_DONE at the end.
     complete: bool,
     mm2s_generation: Option<u64>,

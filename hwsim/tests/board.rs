@@ -496,3 +496,80 @@ fn access_outside_the_map_is_a_bus_error() {
     let board = SimBoard::new(SimConfig::new(Scene::empty())).unwrap();
     board.read32(Device::Dma, dma::MAP_SIZE);
 }
+
+/// Polls `condition` every millisecond until it holds; panics with `what` after 10 s.
+fn wait_until(what: &str, mut condition: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !condition() {
+        assert!(Instant::now() < deadline, "{what} within 10 s");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[test]
+fn done_registers_hold_the_completed_frame_while_later_frame_starts_move_frame_count_on() {
+    let (rig, burst) = small_frame_rig();
+    let period_ticks = 12_288_000u32; // 10 ms
+    let period_ns = 10_000_000u64;
+    rig.set_core(core::FRAME_PERIOD, period_ticks);
+    rig.start(true);
+    run_small_frame(&rig, burst);
+    // Nothing is armed now: the next frame starts are skipped, and FRAME_COUNT follows them.
+    wait_until("two skipped frame starts", || read64(&rig, core::FRAME_COUNT_LO, core::FRAME_COUNT_HI) >= 3);
+    let latest = read64(&rig, core::FRAME_COUNT_LO, core::FRAME_COUNT_HI);
+    let latest_start = read64(&rig, core::FRAME_TIMESTAMP_LO, core::FRAME_TIMESTAMP_HI);
+    assert_eq!(read64(&rig, core::DONE_FRAME_COUNT_LO, core::DONE_FRAME_COUNT_HI), 1, "the completed frame");
+    assert_eq!(
+        read64(&rig, core::DONE_TIMESTAMP_LO, core::DONE_TIMESTAMP_HI),
+        latest_start - (latest - 1) * period_ns,
+        "its own frame start, {} periods before the latest",
+        latest - 1
+    );
+    assert_eq!(rig.core(core::DONE_RF_SYMBOLS), 1, "RF on for the whole one-symbol burst");
+
+    // With RF off the next completed frame says so.
+    rig.set_core(core::CONTROL, core::CONTROL_ENABLE);
+    rig.set_core(core::ERROR, u32::MAX);
+    rig.set_core(core::IRQ_STATUS, u32::MAX);
+    rig.board.irq_enable(true);
+    rig.arm_both(burst, burst);
+    wait_until("the next completed frame", || rig.core(core::IRQ_STATUS) & core::IRQ_FRAME_DONE != 0);
+    let done = read64(&rig, core::DONE_FRAME_COUNT_LO, core::DONE_FRAME_COUNT_HI);
+    assert!(done > latest, "DONE_FRAME_COUNT {done} after frame start {latest}");
+    assert_eq!(rig.core(core::DONE_RF_SYMBOLS), 0, "RF off throughout");
+}
+
+#[test]
+fn a_dma_reset_during_the_burst_ends_that_frame_without_frame_done() {
+    let rig = Rig::fast(Scene::empty());
+    rig.program_one_hot();
+    rig.write_tx(&fill_pattern_burst(&rig.numerology));
+    rig.set_core(core::IRQ_ENABLE, core::IRQ_FRAME_DONE | core::IRQ_ERROR);
+    let mut cut = None;
+    for _attempt in 0..5 {
+        rig.set_core(core::CONTROL, 0);
+        rig.set_dma(dma::MM2S_DMACR, dma::DMACR_RESET);
+        rig.set_core(core::IRQ_STATUS, u32::MAX);
+        rig.set_core(core::ERROR, u32::MAX);
+        rig.arm();
+        rig.set_core(core::CONTROL, core::CONTROL_ENABLE | core::CONTROL_RF_ENABLE);
+        wait_until("the burst on air", || rig.core(core::STATUS) & core::STATUS_FRAME_ACTIVE != 0);
+        let on_air = read64(&rig, core::FRAME_COUNT_LO, core::FRAME_COUNT_HI);
+        rig.set_dma(dma::MM2S_DMACR, dma::DMACR_RESET);
+        // Only a reset that landed inside the burst tests anything: FRAME_DONE not yet set.
+        if rig.core(core::IRQ_STATUS) & core::IRQ_FRAME_DONE == 0 {
+            cut = Some(on_air);
+            break;
+        }
+    }
+    let cut = cut.expect("a DMA reset inside one of five bursts");
+    // A driver re-arms after the reset; the frame start after the cut burst fills the new transfer.
+    rig.arm();
+    wait_until("a completed frame", || rig.core(core::IRQ_STATUS) & core::IRQ_FRAME_DONE != 0);
+    assert_eq!(
+        read64(&rig, core::DONE_FRAME_COUNT_LO, core::DONE_FRAME_COUNT_HI),
+        cut + 1,
+        "the first completion after the reset is the next frame's, not the cut frame {cut}'s"
+    );
+    assert_ne!(rig.dma(dma::S2MM_DMASR) & dma::DMASR_IDLE, 0, "FRAME_DONE comes with the transfer complete");
+}

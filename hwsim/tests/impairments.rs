@@ -447,12 +447,19 @@ fn temperature_follows_the_warm_up_and_drifts_the_element_phases() {
         let t_s = (rig.core(core::FRAME_TIMESTAMP_LO) as u64 | (rig.core(core::FRAME_TIMESTAMP_HI) as u64) << 32)
             as f64
             * 1e-9;
+        // The register latches the die at the board time of the read, which the board clock
+        // brackets (however long this thread waited since the frame start); the die only warms,
+        // and the register rounds to 1/16 K.
+        let board_s =
+            || (rig.core(core::BOARD_TIME_LO) as u64 | (rig.core(core::BOARD_TIME_HI) as u64) << 32) as f64 * 1e-9;
+        let before_read_s = board_s();
         let reported = reported_temperature_c(&rig);
-        // Read a few ms after the frame start; the die warms at most 4 K/s; the register holds 1/16 K.
+        let after_read_s = board_s();
+        let (low, high) = (drift.temperature_c(before_read_s), drift.temperature_c(after_read_s));
         assert!(
-            (reported - drift.temperature_c(t_s)).abs() < 0.1,
-            "t {t_s:.1} s: {reported} vs {}",
-            drift.temperature_c(t_s)
+            reported >= low - 1.0 / 32.0 - 1e-9 && reported <= high + 1.0 / 32.0 + 1e-9,
+            "read between board times {before_read_s:.4} and {after_read_s:.4} s: {reported} C, the die was \
+             {low:.4} to {high:.4} C"
         );
         frames.push((t_s, reported, pair_responses(&samples(&rig.read_rx()), &tx, &n, &rf)));
     }

@@ -15,13 +15,32 @@ pub const FLAG_POSE_VALID: u64 = 1 << 0;
 pub const FLAG_CALIBRATED: u64 = 1 << 1;
 /// Header bit 2: the ADC clipped during this frame.
 pub const FLAG_ADC_CLIPPED: u64 = 1 << 2;
-/// Header bit 3: part of the frame's samples are missing or invalid.
+/// Header bit 3: part of the frame's samples are missing or invalid (RF was on for only part of
+/// the burst, or the burst holds no samples at all): not a measurement of the scene.
 pub const FLAG_INCOMPLETE: u64 = 1 << 3;
 /// Header bit 4: the frame comes from the simulated board.
 pub const FLAG_SIMULATED: u64 = 1 << 4;
 /// Header bit 5: the frame's sensing symbols carried payload (`[payload] sensing_symbols`); the
 /// CIRs divided by exactly the X(k) they sent.
 pub const FLAG_PAYLOAD: u64 = 1 << 5;
+/// Header bit 6: RF was off for the whole burst (requested off, or the FPGA watchdog turned it
+/// off): the receiver digitised noise only. Not a measurement of the scene.
+pub const FLAG_RF_OFF: u64 = 1 << 6;
+/// Every flag bit with its name, in bit order: the names recordings' schemas (`RECORDING.md`)
+/// and the Python mirror (`FrameFlags`, upper case) give them.
+pub const FLAG_NAMES: [(u64, &str); 7] = [
+    (FLAG_POSE_VALID, "pose_valid"),
+    (FLAG_CALIBRATED, "calibrated"),
+    (FLAG_ADC_CLIPPED, "adc_clipped"),
+    (FLAG_INCOMPLETE, "incomplete"),
+    (FLAG_SIMULATED, "simulated"),
+    (FLAG_PAYLOAD, "payload"),
+    (FLAG_RF_OFF, "rf_off"),
+];
+
+/// The bits that mark a frame that is not a measurement of the scene: a consumer that builds on
+/// the scene (fusion, detection, training data, calibration) skips such frames.
+pub const FLAGS_NOT_A_MEASUREMENT: u64 = FLAG_INCOMPLETE | FLAG_RF_OFF;
 
 /// Service name suffixes; the full name is `<prefix>/<suffix>`.
 pub const RADIO_FRAME_SERVICE: &str = "radio_frame";
@@ -131,6 +150,12 @@ impl Default for RadioFrameHeader {
 }
 
 impl RadioFrameHeader {
+    /// The frame measured the scene: RF was on for its whole burst and its samples are whole
+    /// (no bit of [`FLAGS_NOT_A_MEASUREMENT`]).
+    pub fn is_measurement(&self) -> bool {
+        self.flags & FLAGS_NOT_A_MEASUREMENT == 0
+    }
+
     /// Payload index of cell (range r, elevation e, azimuth a).
     pub fn index(&self, r: usize, e: usize, a: usize) -> usize {
         (r * self.dims[1] as usize + e) * self.dims[2] as usize + a

@@ -9,12 +9,17 @@ pub mod core {
     /// Identification register value: ASCII "RSNS".
     pub const ID_VALUE: u32 = 0x5253_4E53;
     /// Version of the register map this software speaks: major in bits 31:16, minor in 15:0.
-    /// A bitstream with another major version is refused; a newer minor is accepted.
+    /// A bitstream with another major version is refused, and so is a minor older than
+    /// [`VERSION_MINOR_FRAME_LATCH`]; a newer minor is accepted.
     pub const VERSION_MAJOR: u16 = 1;
-    pub const VERSION_MINOR: u16 = 1;
+    pub const VERSION_MINOR: u16 = 2;
     /// The first minor version with the communication stream (COMM_* registers and the
     /// `rascene-comm-dma` channel); a 1.0 bitstream senses but carries no payload.
     pub const VERSION_MINOR_COMM: u16 = 1;
+    /// The first minor version that latches the completed frame's counter, timestamp and RF
+    /// coverage (`DONE_*`). Without them a frame's header can name the wrong frame after a fault,
+    /// so this software needs them.
+    pub const VERSION_MINOR_FRAME_LATCH: u16 = 2;
     pub const VERSION_VALUE: u32 = ((VERSION_MAJOR as u32) << 16) | VERSION_MINOR as u32;
 
     pub const MAP_SIZE: usize = 0x4000;
@@ -45,6 +50,13 @@ pub mod core {
     pub const COMM_BEAM: usize = 0x064;
     pub const COMM_SYMBOLS_LO: usize = 0x068;
     pub const COMM_SYMBOLS_HI: usize = 0x06C;
+    /// The completed frame (version 1.2), latched when its burst completes S2MM: its frame
+    /// counter, its FRAME_TIMESTAMP and the symbols of its burst aired with RF on.
+    pub const DONE_FRAME_COUNT_LO: usize = 0x070;
+    pub const DONE_FRAME_COUNT_HI: usize = 0x074;
+    pub const DONE_TIMESTAMP_LO: usize = 0x078;
+    pub const DONE_TIMESTAMP_HI: usize = 0x07C;
+    pub const DONE_RF_SYMBOLS: usize = 0x080;
     /// Beam sequencer table: [`SEQUENCER_TABLE_ENTRIES`] entries of two words each.
     pub const SEQUENCER_TABLE: usize = 0x1000;
     pub const SEQUENCER_TABLE_ENTRIES: usize = 1024;

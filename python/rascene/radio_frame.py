@@ -26,6 +26,7 @@ class FrameFlags(enum.IntFlag):
     INCOMPLETE = 1 << 3
     SIMULATED = 1 << 4
     PAYLOAD = 1 << 5
+    RF_OFF = 1 << 6
 
 
 # Plain module-level names for callers that test bits with `header.flags & SIMULATED`.
@@ -35,6 +36,10 @@ ADC_CLIPPED = FrameFlags.ADC_CLIPPED
 INCOMPLETE = FrameFlags.INCOMPLETE
 SIMULATED = FrameFlags.SIMULATED
 PAYLOAD = FrameFlags.PAYLOAD
+RF_OFF = FrameFlags.RF_OFF
+# A frame with any of these bits is not a measurement of the scene (RF off for the whole burst
+# or part of it, or samples missing): skip it wherever the scene matters.
+NOT_A_MEASUREMENT = FrameFlags.INCOMPLETE | FrameFlags.RF_OFF
 
 _KNOWN_FLAG_BITS = int(sum(FrameFlags))
 
@@ -87,6 +92,11 @@ class RadioFrameHeader(ctypes.Structure):
         """`(n_range, n_elevation, n_azimuth)`, the shape of the payload cube."""
         n_range, n_elevation, n_azimuth = self.dims
         return (n_range, n_elevation, n_azimuth)
+
+    @property
+    def is_measurement(self) -> bool:
+        """RF was on for the frame's whole burst and its samples are whole."""
+        return self.flags & NOT_A_MEASUREMENT == 0
 
     def __repr__(self) -> str:
         return (

@@ -55,5 +55,15 @@ def test_flag_bits() -> None:
         "INCOMPLETE",
         "SIMULATED",
         "PAYLOAD",
+        "RF_OFF",
     ]
-    assert [int(flag) for flag in FrameFlags] == [1 << bit for bit in range(6)]
+    assert [int(flag) for flag in FrameFlags] == [1 << bit for bit in range(7)]
+
+
+def test_a_frame_with_rf_off_or_incomplete_is_not_a_measurement() -> None:
+    header = RadioFrameHeader()
+    header.flags = int(FrameFlags.SIMULATED | FrameFlags.CALIBRATED)
+    assert header.is_measurement
+    for bit in (FrameFlags.RF_OFF, FrameFlags.INCOMPLETE):
+        header.flags = int(FrameFlags.SIMULATED | bit)
+        assert not header.is_measurement

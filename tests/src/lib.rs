@@ -109,6 +109,32 @@ impl FrameSubscriber {
     }
 }
 
+/// The newest `<prefix>/status` message (history 1: the latest at once), within `timeout`.
+pub fn receive_status(prefix: &str, timeout: Duration) -> rascene_proto::status::DaemonStatus {
+    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
+    let name: ServiceName = service_name(prefix, rascene_proto::status::STATUS_SERVICE).as_str().try_into().unwrap();
+    let deadline = Instant::now() + timeout;
+    let subscriber = loop {
+        match node
+            .service_builder(&name)
+            .publish_subscribe::<[u8]>()
+            .user_header::<rascene_proto::status::DaemonStatus>()
+            .open()
+        {
+            Ok(service) => break service.subscriber_builder().create().unwrap(),
+            Err(e) => assert!(Instant::now() < deadline, "the daemon did not create {name}: {e:?}"),
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    loop {
+        if let Some(sample) = subscriber.receive().unwrap() {
+            return *sample.user_header();
+        }
+        assert!(Instant::now() < deadline, "no status message within {timeout:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// A cell of a frame with its coordinates.
 #[derive(Debug, Clone, Copy)]
 pub struct Cell {

@@ -279,3 +279,55 @@ fn calibrate_command_writes_a_file_the_daemon_applies() {
         rascened::daemon::Daemon::start(&other, setup, RunLimits { max_frames: Some(1) }).err().expect("refused");
     assert!(error.to_string().contains("carrier_hz"), "{error}");
 }
+
+/// `calibration::run` must refuse, write nothing and say why.
+fn assert_refused(result: Result<CalibrationTable, String>, file: &Path, reason: &str) {
+    let error = result.expect_err("the calibration is refused");
+    assert!(error.contains(reason), "the refusal names the reason ({reason}): {error}");
+    assert!(!file.exists(), "no file written: {error}");
+}
+
+#[test]
+fn calibration_refuses_rf_off_lost_frames_and_implausible_levels() {
+    let scratch = ScratchDir::new("calibration-refusals");
+    let file = scratch.path().join("calibration.bin");
+
+    // The FPGA watchdog fires during the capture (a 1 ms watchdog, frames 100 ms apart): the
+    // frames after it are noise only.
+    let mut watchdog = config(ImpairmentPreset::None);
+    watchdog.sim.pacing = rascened::config::SimPacing::RealTime;
+    watchdog.board.watchdog_timeout_ms = 1;
+    let (setup, _sim) = open_sim_board(&watchdog, scene_file("anechoic.toml")).unwrap();
+    assert_refused(calibration::run(&watchdog, setup, &CalibrationStep::Background, 5, None, &file), &file, "watchdog");
+
+    // More frames lost to board faults than a capture of 10 may lose (1).
+    let board = config(ImpairmentPreset::None);
+    let (setup, sim) = open_sim_board(&board, scene_file("anechoic.toml")).unwrap();
+    for _ in 0..3 {
+        sim.inject(rascene_hwsim::Fault::RxDmaError { error: rascene_hwsim::DmaError::Slave });
+    }
+    assert_refused(calibration::run(&board, setup, &CalibrationStep::Background, 10, None, &file), &file, "lost");
+
+    // The noise estimate the refusals rest on: with RF off the mean of 5 frames is noise with a
+    // fifth of one frame's power.
+    let (setup, _) = open_sim_board(&board, scene_file("anechoic.toml")).unwrap();
+    let mut setup = setup;
+    calibration::configure_one_hot(&board, &mut setup.board).unwrap();
+    let noise = calibration::capture_on(&mut setup.board, &mut setup.rx_buffers, &board.numerology, 5, false).unwrap();
+    let noise_power = noise.noise_power().unwrap();
+    let mean = noise.mean();
+    let valid = board.numerology.valid_subcarriers;
+    let coherent = mean[..valid].iter().map(|h| h.norm_sqr()).sum::<f64>() / valid as f64;
+    let ratio = coherent / noise_power[0];
+    eprintln!("RF off, 5 frames: pair 0's mean has {ratio:.3} of one frame's noise power (expected 0.2)");
+    assert!((ratio * 5.0 - 1.0).abs() < 0.2, "{ratio}");
+
+    // A reflector step with no reflector in front of the array.
+    let (setup, _) = open_sim_board(&board, scene_file("anechoic.toml")).unwrap();
+    calibration::run(&board, setup, &CalibrationStep::Background, 10, None, &file).expect("a background");
+    let base = scratch.path().join("background.bin");
+    std::fs::rename(&file, &base).unwrap();
+    let (setup, _) = open_sim_board(&board, scene_file("anechoic.toml")).unwrap();
+    let reflector = CalibrationStep::Reflector { position_m: [0.0, 2.5, 0.0] };
+    assert_refused(calibration::run(&board, setup, &reflector, 10, Some(&base), &file), &file, "over the noise");
+}

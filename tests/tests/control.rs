@@ -9,8 +9,9 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use rascene_proto::radio_frame::{FLAGS_NOT_A_MEASUREMENT, FLAG_RF_OFF};
 use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProcess, ScratchDir};
-use rascene_tests::unique_prefix;
+use rascene_tests::{unique_prefix, FrameSubscriber};
 use rascened::control::{Reply, StatusReport};
 
 fn rascene(socket: &Path, args: &[&str]) -> (bool, String, String) {
@@ -33,28 +34,6 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     while !f() {
         assert!(Instant::now() < deadline, "{what} within {timeout:?}");
         std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// The latest `<prefix>/status` message, as any subscriber receives it.
-fn receive_status(prefix: &str) -> rascene_proto::status::DaemonStatus {
-    use iceoryx2::prelude::*;
-    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
-    let name: ServiceName = format!("{prefix}/status").as_str().try_into().unwrap();
-    let service = node
-        .service_builder(&name)
-        .publish_subscribe::<[u8]>()
-        .user_header::<rascene_proto::status::DaemonStatus>()
-        .open()
-        .expect("the daemon created <prefix>/status");
-    let subscriber = service.subscriber_builder().create().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(5);
-    loop {
-        if let Some(sample) = subscriber.receive().unwrap() {
-            return *sample.user_header();
-        }
-        assert!(Instant::now() < deadline, "no status message within 5 s");
-        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -82,7 +61,7 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     assert!((40.0..60.0).contains(&s.temperature_c.unwrap()), "{s:?}");
     assert!(s.latency_p50_ms > 0.0 && s.processing_p50_ms > 0.0, "{s:?}");
     // The same figures on `<prefix>/status`, once a second, the latest kept for late subscribers.
-    let message = receive_status(&prefix);
+    let message = rascene_tests::receive_status(&prefix, Duration::from_secs(5));
     assert_eq!((message.magic, message.version), (rascene_proto::status::MAGIC, rascene_proto::status::VERSION));
     let flags = rascene_proto::status::FLAG_RF_ON
         | rascene_proto::status::FLAG_RF_REQUESTED
@@ -96,11 +75,17 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     let (ok, text, err) = rascene(&socket, &["rf-off"]);
     assert!(ok && text.contains("RF off"), "{text}{err}");
     wait_until("RF off", Duration::from_secs(2), || !status(&socket).rf_on);
-    let published = status(&socket).frames_published;
-    wait_until("frames while RF is off", Duration::from_secs(3), || status(&socket).frames_published >= published + 5);
+    // Frames go on with RF off, each flagged as no measurement of the scene once the frames
+    // acquired before (at most the three Rx buffers) are out.
+    let frames = FrameSubscriber::open(&prefix);
+    let rf_off_bits = |f: &rascene_tests::ReceivedFrame| f.header.flags & FLAGS_NOT_A_MEASUREMENT;
+    let received = frames.receive(6, Duration::from_secs(10));
+    assert!(received[4..].iter().all(|f| rf_off_bits(f) == FLAG_RF_OFF), "RF-off frames flagged");
     let (ok, _, err) = rascene(&socket, &["rf-on"]);
     assert!(ok, "{err}");
     wait_until("RF on again", Duration::from_secs(2), || status(&socket).rf_on);
+    let received = frames.receive(6, Duration::from_secs(10));
+    assert!(received[4..].iter().all(|f| rf_off_bits(f) == 0), "measurements again once RF is on");
     assert_eq!(status(&socket).timeouts, 0);
 
     // Sensing stopped: no frames, RF and the watchdog stay on, no frame timeouts counted; then
@@ -116,7 +101,7 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     let s = status(&socket);
     assert_eq!(s.frames_published, stopped, "{s:?}");
     assert!(s.rf_on && s.timeouts == 0, "{s:?}");
-    let message = receive_status(&prefix);
+    let message = rascene_tests::receive_status(&prefix, Duration::from_secs(5));
     assert_ne!(message.flags & rascene_proto::status::FLAG_SENSING_STOPPED, 0, "{message:?}");
     let (ok, text, _) = rascene(&socket, &["status"]);
     assert!(ok && text.contains("sensing stopped by request"), "{text}");

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use rascene_proto::radio_frame::FLAG_SIMULATED;
 use rascene_tests::processes::{wait_for_radio_frame_service, DaemonProcess, HwsimServe, ScratchDir};
-use rascene_tests::{at, unique_prefix, FrameSubscriber};
+use rascene_tests::{at, receive_status, unique_prefix, FrameSubscriber};
 
 /// Process start-up on a loaded machine (the board precomputes its phase noise; the daemon its
 /// steering tables): generous, it only bounds a failure.
@@ -121,29 +121,53 @@ fn after_kill_9_of_the_daemon_the_board_watchdog_turns_rf_off() {
 #[test]
 fn a_fault_injected_into_the_board_process_costs_the_daemon_exactly_one_frame() {
     let scratch = ScratchDir::new("two-process-fault");
-    let board = start_board(&scratch, "real-time");
+    // A fast board starts each frame when the daemon has armed it, so a loaded machine delays
+    // frames but loses none; its period (2 frames/s here) only bounds how long the daemon may
+    // take to re-arm before the board skips a frame start.
+    let board = start_board(&scratch, "fast");
+    let config = scratch.path().join("rascened.toml");
+    let layout = std::fs::read_to_string(board.layout.daemon_config()).unwrap();
+    std::fs::write(
+        &config,
+        format!("{layout}\n[numerology]\nframe_rate_hz = 2.0\n[board]\nwatchdog_timeout_ms = 2000\n"),
+    )
+    .unwrap();
     let prefix = unique_prefix("two-process-fault");
-    let mut daemon = DaemonProcess::start(
-        scratch.path(),
-        "rascened.log",
-        &board.layout.daemon_config(),
-        &prefix,
-        &["--frames", "60"],
-    );
+    let mut daemon = DaemonProcess::start(scratch.path(), "rascened.log", &config, &prefix, &[]);
     wait_for_radio_frame_service(&prefix, STARTUP_TIMEOUT, &mut daemon);
     let subscriber = FrameSubscriber::open(&prefix);
-    let mut frames = subscriber.receive(3, RECEIVE_TIMEOUT);
+    let frames = subscriber.receive(3, RECEIVE_TIMEOUT);
 
     let refused = board.control("fault = { kind = \"no_such_fault\" }");
     assert!(refused.starts_with("error:") && refused.contains("no_such_fault"), "{refused}");
+    let before = receive_status(&prefix, RECEIVE_TIMEOUT);
     assert_eq!(board.control("fault = { kind = \"rx_dma_error\", error = \"slave\" }"), "ok");
-    frames.extend(subscriber.receive(4, RECEIVE_TIMEOUT));
-
-    let gaps: Vec<u64> =
-        frames.windows(2).map(|w| w[1].header.sequence - w[0].header.sequence - 1).filter(|&g| g > 0).collect();
-    assert_eq!(gaps, vec![1], "exactly the faulty frame is missing; daemon log:\n{}", daemon.log());
+    // The daemon's own accounting, counted on the board's frame counter: every frame it did not
+    // publish is a gap in the sequence, and those it dropped itself are counted apart.
+    let deadline = std::time::Instant::now() + RECEIVE_TIMEOUT;
+    let after = loop {
+        let s = receive_status(&prefix, RECEIVE_TIMEOUT);
+        if s.dma_errors > before.dma_errors && s.frames_published >= before.frames_published + 10 {
+            break s;
+        }
+        assert!(std::time::Instant::now() < deadline, "10 frames after the fault; daemon log:\n{}", daemon.log());
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let lost_to_faults = |s: &rascene_proto::status::DaemonStatus| s.lost_in_sequence - s.dropped_processing_behind;
+    assert_eq!(lost_to_faults(&before), 0, "no frame lost before the fault: {before:?}");
+    assert_eq!(
+        lost_to_faults(&after),
+        1,
+        "exactly the faulty frame is missing: {after:?}; daemon log:\n{}",
+        daemon.log()
+    );
+    assert_eq!(
+        (after.dma_errors, after.timeouts, after.core_errors, after.short_transfers),
+        (1, 0, 0, 0),
+        "one fault, the injected one: {after:?}"
+    );
     assert!(daemon.log().contains("DMASlvErr"), "the daemon names the error:\n{}", daemon.log());
-    for f in &frames {
+    for f in frames.iter().chain(&subscriber.receive(3, RECEIVE_TIMEOUT)) {
         let c = f.strongest_beyond(1.0);
         assert!((c.range_m - 3.0).abs() <= f.header.range_step_m as f64, "frame {}: {c:?}", f.header.sequence);
     }

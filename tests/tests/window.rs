@@ -124,6 +124,9 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
             data.clear();
         }
     }
+    // Frames the daemon lost (dropped while processing was behind, or skipped by the board on a
+    // loaded machine) move a keyframe to the next frame: the window takes the first frame due.
+    let lost = rascene_tests::receive_status(&prefix, Duration::from_secs(5)).lost_in_sequence;
     daemon.signal("TERM");
     let exit = daemon.wait_exit(Duration::from_secs(20));
     assert!(exit.success(), "rascened exits with 0 on SIGTERM, got {exit}; its log:\n{}", daemon.log());
@@ -146,14 +149,23 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
         );
         for (i, slot) in slots.iter().enumerate() {
             if i > 0 {
-                // One keyframe per period, exactly, on the board clock: every fifth frame.
+                // One keyframe per period on the board clock: every fifth frame, exactly, unless
+                // the daemon lost frames (then a keyframe may move by the frames lost).
+                let spacing_ns = slot.hw_timestamp_ns - slots[i - 1].hw_timestamp_ns;
+                let frames_apart = slot.sequence - slots[i - 1].sequence;
                 assert_eq!(
-                    slot.hw_timestamp_ns - slots[i - 1].hw_timestamp_ns,
-                    PERIOD_MS * MS,
-                    "window {}",
+                    spacing_ns,
+                    frames_apart * FRAME_PERIOD_MS * MS,
+                    "window {}: counter and clock agree",
                     h.sequence
                 );
-                assert_eq!(slot.sequence - slots[i - 1].sequence, PERIOD_MS / FRAME_PERIOD_MS);
+                let allowed_ns = lost * FRAME_PERIOD_MS * MS;
+                assert!(
+                    spacing_ns.abs_diff(PERIOD_MS * MS) <= allowed_ns,
+                    "window {}: keyframes {} ms apart, {lost} frames lost",
+                    h.sequence,
+                    spacing_ns / MS
+                );
             }
             assert_ne!(slot.flags & FLAG_POSE_VALID, 0);
             assert_eq!(slot.relative_valid, 1);
@@ -175,10 +187,12 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
             );
         }
     }
-    // The oldest slot of a full window: 1 s back at 0.447 m/s.
+    // The oldest slot of a full window: 1 s back at 0.447 m/s (more when frames were lost).
     let (h, _) = received.iter().rfind(|(h, _)| h.frames as usize == FRAMES).unwrap();
     let oldest = h.slots[0].relative_position_m;
-    let expected = in_sensor_frame(VELOCITY_M_S.map(|v| -v * 1.0));
+    let back_s = (h.hw_timestamp_ns - h.slots[0].hw_timestamp_ns) as f64 * 1e-9;
+    assert!(lost > 0 || back_s == 1.0, "the oldest keyframe {back_s} s back");
+    let expected = in_sensor_frame(VELOCITY_M_S.map(|v| -v * back_s));
     assert!((0..3).all(|k| (oldest[k] - expected[k]).abs() < 1e-9), "{oldest:?} vs {expected:?}");
     eprintln!(
         "{} windows (frames {:?}), worst relative translation error {worst_relative_m:e} m, {slots_compared} slots compared",

@@ -379,7 +379,9 @@ impl Outputs {
             result = result.and(sent);
         }
         if let Some(w) = &mut self.window {
-            if w.window.is_keyframe(frame.hw_timestamp_ns) {
+            // A keyframe must be a measurement of the scene: a frame with RF off (or only partly
+            // on) would enter the network's input as an empty room.
+            if frame.is_measurement() && w.window.is_keyframe(frame.hw_timestamp_ns) {
                 match &self.voxel_grid {
                     Some(v) if w.window.layout().content == CONTENT_VOXEL_GRID => {
                         w.window.store(frame, |slot| v.resampler.resample(cells, slot))
