@@ -8,7 +8,9 @@
 //! - A fixed Tx->Rx timing offset: the received stream is delayed by `tx_rx_delay_ns` relative
 //!   to the transmitted one (converter and FPGA latency), applied per FFT bin as the linear phase
 //!   `exp(-j 2 pi f tau)` of the baseband frequency f, never rounded to samples. A monostatic
-//!   target appears `c tau / 2` farther (0.49 m for 3.3 ns).
+//!   target appears `c tau / 2` farther (0.49 m for 3.3 ns). It delays the digital stream after
+//!   the down-conversion, phase noise included, so it does not decorrelate the shared LO: only
+//!   the RF propagation delay of a path does ([`crate::synth`]).
 //! - 6-bit I/Q beam weights: with `awv_quantisation` the chip's codes decode as
 //!   REGISTER_MAP.md states, x = code / 31.5 - 1, so the one-hot weight 1 + 0j (codes 63, 32)
 //!   is 1 + 0.016j. Without it, codes 0 / 32 / 63 decode exactly to -1 / 0 / +1, linearly in
@@ -24,7 +26,7 @@
 //! - Phase noise of the one LO shared by up- and down-conversion ([`crate::phase_noise`]),
 //!   applied in the time domain: the Tx samples times exp(j phi(t)) before the channel, the
 //!   received samples times exp(-j phi(t)) after it, which is exact for a shared LO: a path of
-//!   delay tau carries phi(t - tau) - phi(t).
+//!   RF delay tau carries phi(t - tau) - phi(t) (the timing offset above delays both terms alike).
 //! - ADC resolution: `adc_bits` of the int16 word, MSB-aligned (a 14-bit converter moves in steps
 //!   of 4 codes); saturation at the int16 limits of the PL word, where ADC_CLIP_COUNT counts.
 //!   The decimation filter's processing gain is not modelled (conservative).

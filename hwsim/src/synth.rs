@@ -3,12 +3,27 @@
 //! Per OFDM symbol: drop the cyclic prefix of the Tx samples, apply the transmitter's IQ
 //! imbalance and DC offset and the LO's phase noise exp(j phi(t)), FFT to X(k), multiply by the
 //! symbol's effective channel `sum_i sum_j w_tx[i] e_i w_rx[j] e_j H_ij(k)` over the enabled
-//! elements (e the element errors at the die's temperature; the Tx->Rx timing offset is a linear
-//! phase in H), IFFT, remove the phase noise exp(-j phi(t)) of the down-conversion, re-insert the
-//! cyclic prefix (every modelled delay is far shorter than the CP, so the circular convolution is
-//! what the linear channel produces after CP removal), add thermal noise (one independent
-//! k T F fs per enabled Rx element chain, which the combiner sums), apply the receiver's IQ
-//! imbalance and DC offset and quantise to the ADC's resolution with clipping at the int16 limits.
+//! elements (e the element errors at the die's temperature; H holds the RF propagation only),
+//! IFFT, remove the phase noise exp(-j phi(t)) of the down-conversion, delay the down-converted
+//! stream by the converters' latency (below), re-insert the cyclic prefix (every modelled delay
+//! is far shorter than the CP, so the circular convolution is what the linear channel produces
+//! after CP removal), add thermal noise (one independent k T F fs per enabled Rx element chain,
+//! which the combiner sums), apply the receiver's IQ imbalance and DC offset and quantise to the
+//! ADC's resolution with clipping at the int16 limits.
+//!
+//! The Tx->Rx timing offset (`tx_rx_delay_ns`, converter and FPGA latency) is a delay of the
+//! digital sample stream, not of the RF path: the sample the ADC delivers at t was
+//! down-converted at t - tau_d, with the LO's phase of that instant, so
+//! `r(t) = exp(-j phi(t - tau_d)) sum_p h_p s(t - tau_d - tau_p)`, s = x exp(j phi) the
+//! radiated signal. The phase noise a path carries, phi(t - tau_d - tau_p) - phi(t - tau_d), is
+//! a function of its RF delay tau_p alone: the latency shifts the whole received stream, phase
+//! noise included, and does not decorrelate the shared LO. It is applied as what it is, an
+//! all-pass `exp(-j 2 pi f tau_d)` per FFT bin on the down-converted symbol (one more FFT and
+//! IFFT per radiating symbol, only when the latency is not zero), never rounded to samples.
+//! Folding it into H instead (a delay between the up- and the down-conversion) would make the
+//! leakage carry phi(t - tau_d - tau_p) - phi(t): with 3.3 ns its phase-noise error rose from
+//! -59.4 to -35.7 dB of the leakage, about 6 dB on the noise floor, which no calibration removes
+//! (it differs every frame).
 //!
 //! The channel acts on every FFT bin, the whole band the converters pass; proto's valid
 //! subcarriers are a subset. All scaling (DAC codes -> sqrt(W) at the element's rated power,
@@ -120,6 +135,9 @@ pub(crate) struct FrameSynthesizer {
     phase_noise: Option<PhaseNoiseSynthesizer>,
     /// Frames synthesised so far: the index of each frame's phase-noise realisation.
     frames_synthesised: u64,
+    /// The converters' latency per FFT bin, exp(-j 2 pi f tau_d) / N in FFT bin order (the
+    /// 1/N of its IFFT folded in); empty when the latency is zero.
+    latency: Vec<Complex32>,
     /// exp(j phi) of the up-conversion at every sample of the frame (empty without phase noise).
     tx_lo: Vec<Complex32>,
     /// exp(j phi_rx) of an independent receiver LO (empty when the LO is shared: then the
@@ -147,6 +165,7 @@ impl FrameSynthesizer {
             rx_element_factors,
             phase_noise: None,
             frames_synthesised: 0,
+            latency: Vec::new(),
             tx_lo: Vec::new(),
             rx_lo: Vec::new(),
             rf,
@@ -201,6 +220,7 @@ impl FrameSynthesizer {
                 // The Tx symbol without its cyclic prefix.
                 let body_start = s * shape.symbol_samples() + cp;
                 self.apply_channel(body_start * BYTES_PER_SAMPLE..(body_start + n) * BYTES_PER_SAMPLE);
+                self.apply_latency();
             } else {
                 self.spectrum.fill(Complex32::new(0.0, 0.0));
             }
@@ -230,6 +250,13 @@ impl FrameSynthesizer {
             let scratch = forward.get_inplace_scratch_len().max(inverse.get_inplace_scratch_len());
             self.fft_scratch.resize(scratch, Complex32::new(0.0, 0.0));
             self.plans = Some(FftPlans { size: n, forward, inverse });
+            let delay_s = self.rf.impairments.tx_rx_delay_ns * 1e-9;
+            self.latency.clear();
+            if delay_s != 0.0 {
+                let scale = 1.0 / n as f32;
+                self.latency
+                    .extend(delay_per_bin(n, self.sample_rate_hz / n as f64, delay_s).into_iter().map(|d| d * scale));
+            }
         }
         self.spectrum.resize(n, Complex32::new(0.0, 0.0));
         self.effective_channel.resize(n, Complex32::new(0.0, 0.0));
@@ -286,16 +313,6 @@ impl FrameSynthesizer {
         let spacing = self.sample_rate_hz / n as f64;
         let ascending =
             PairChannels::compute_at_offsets(scene, &self.geometry, self.carrier_hz, spacing, &offsets, &self.rf);
-        // The Tx->Rx timing offset: the received stream delayed by tau, exp(-j 2 pi f tau) at the
-        // baseband frequency f of each bin (in FFT bin order: 0 .. N/2-1, then -N/2 .. -1).
-        let delay_s = self.rf.impairments.tx_rx_delay_ns * 1e-9;
-        let timing: Vec<Complex32> = (0..n as i64)
-            .map(|bin| {
-                let f = (if bin < half { bin } else { bin - n as i64 }) as f64 * spacing;
-                let (sin, cos) = (-std::f64::consts::TAU * f * delay_s).sin_cos();
-                Complex32::new(cos as f32, sin as f32)
-            })
-            .collect();
         let mut h = vec![Complex32::new(0.0, 0.0); ELEMENTS_PER_ARRAY * ELEMENTS_PER_ARRAY * n];
         for tx in 0..ELEMENTS_PER_ARRAY {
             for rx in 0..ELEMENTS_PER_ARRAY {
@@ -304,9 +321,6 @@ impl FrameSynthesizer {
                 // Ascending offsets -N/2 .. N/2-1 are FFT bins N/2 .. N-1 then 0 .. N/2-1.
                 bins.copy_from_slice(ascending.pair(tx, rx));
                 bins.rotate_left(n / 2);
-                for (h, t) in bins.iter_mut().zip(&timing) {
-                    *h *= t;
-                }
             }
         }
         BinChannels { scene_generation, fft_size: n, h }
@@ -377,6 +391,21 @@ impl FrameSynthesizer {
         }
     }
 
+    /// The converters' latency on the down-converted symbol in `spectrum` (module docs): the
+    /// received stream delayed by tau_d, after the down-conversion's phase noise, so that the
+    /// phase noise's decorrelation depends on the RF path alone.
+    fn apply_latency(&mut self) {
+        if self.latency.is_empty() {
+            return;
+        }
+        let plans = self.plans.as_ref().expect("prepared before use");
+        plans.forward.process_with_scratch(&mut self.spectrum, &mut self.fft_scratch);
+        for (x, d) in self.spectrum.iter_mut().zip(&self.latency) {
+            *x *= d;
+        }
+        plans.inverse.process_with_scratch(&mut self.spectrum, &mut self.fft_scratch);
+    }
+
     /// Adds noise to `signal` (ADC codes), applies the receiver's IQ imbalance and DC offset,
     /// quantises to the ADC's step and writes the int16 I/Q pairs to `out`; returns how many
     /// values hit the int16 limits.
@@ -402,4 +431,18 @@ impl FrameSynthesizer {
         }
         clipped
     }
+}
+
+/// exp(-j 2 pi f tau) at the baseband frequency f of every bin of an `n`-point FFT of bin
+/// spacing `spacing_hz`, in FFT bin order (0 .. N/2-1, then -N/2 .. -1): a delay by `delay_s`,
+/// never rounded to samples.
+fn delay_per_bin(n: usize, spacing_hz: f64, delay_s: f64) -> Vec<Complex32> {
+    let half = (n / 2) as i64;
+    (0..n as i64)
+        .map(|bin| {
+            let f = (if bin < half { bin } else { bin - n as i64 }) as f64 * spacing_hz;
+            let (sin, cos) = (-std::f64::consts::TAU * f * delay_s).sin_cos();
+            Complex32::new(cos as f32, sin as f32)
+        })
+        .collect()
 }

@@ -22,6 +22,10 @@ fn config(impairments: Impairments, scene: Scene) -> SimConfig {
 fn run_frame(config: SimConfig, tx_burst: &[u8], rf_on: bool) -> Vec<Complex32> {
     let rig = Rig::new(config);
     rig.program_one_hot();
+    // One frame is measured: the next frame start, which finds no DMA armed and raises
+    // TX_UNDERRUN and RX_OVERFLOW, is put 3.5 s later instead of 100 ms (a loaded machine may
+    // take longer than the period to synthesise a frame).
+    rig.set_core(core::FRAME_PERIOD, u32::MAX);
     rig.write_tx(tx_burst);
     rig.arm();
     rig.start(rf_on);
@@ -202,23 +206,29 @@ fn phase_noise_psd_follows_its_mask() {
     println!("phase noise: worst band {worst_db:.2} dB off the mask, RMS {:.2} deg", variance.sqrt().to_degrees());
 }
 
+/// The phase noise's error on the leakage of an empty scene: the power of the difference between
+/// the Rx bursts with and without phase noise (same seed, same thermal noise: the difference is
+/// the phase noise's effect alone), relative to the burst without, for a board with a Tx->Rx
+/// timing offset of `tx_rx_delay_ns`.
+fn leakage_phase_noise_error(shared_lo: bool, tx_rx_delay_ns: f64) -> f64 {
+    let n = OfdmNumerology::default();
+    let tx = fill_pattern_burst(&n);
+    let without = Impairments { tx_rx_delay_ns, ..Impairments::none() };
+    let with = Impairments {
+        phase_noise: PhaseNoiseParams { enabled: true, shared_lo, ..Default::default() },
+        ..without.clone()
+    };
+    let clean = run_frame(config(without, Scene::empty()), &tx, true);
+    let noisy = run_frame(config(with, Scene::empty()), &tx, true);
+    noisy.iter().zip(&clean).map(|(a, b)| (a - b).norm_sqr() as f64).sum::<f64>()
+        / clean.iter().map(|b| b.norm_sqr() as f64).sum::<f64>()
+}
+
 #[test]
 fn a_shared_lo_cancels_phase_noise_on_the_leakage() {
     let n = OfdmNumerology::default();
-    let tx = fill_pattern_burst(&n);
-    let with_phase_noise = |shared_lo: bool| Impairments {
-        phase_noise: PhaseNoiseParams { enabled: true, shared_lo, ..Default::default() },
-        ..Impairments::none()
-    };
-    // Same seed, same thermal noise: the differences are the phase noise's effect alone.
-    let clean = run_frame(config(Impairments::none(), Scene::empty()), &tx, true);
-    let shared = run_frame(config(with_phase_noise(true), Scene::empty()), &tx, true);
-    let independent = run_frame(config(with_phase_noise(false), Scene::empty()), &tx, true);
-    let relative_error = |s: &[Complex32]| {
-        s.iter().zip(&clean).map(|(a, b)| (a - b).norm_sqr() as f64).sum::<f64>()
-            / clean.iter().map(|b| b.norm_sqr() as f64).sum::<f64>()
-    };
-    let (shared_error, independent_error) = (relative_error(&shared), relative_error(&independent));
+    let (shared_error, independent_error) =
+        (leakage_phase_noise_error(true, 0.0), leakage_phase_noise_error(false, 0.0));
 
     // Predictions from the mask. Continuous time: a path of delay tau carries phi(t - tau) - phi(t),
     // PSD L(f) 4 sin^2(pi f tau) ~ L(f) (2 pi f tau)^2; the leakage delays are the Tx-Rx element
@@ -270,6 +280,28 @@ fn a_shared_lo_cancels_phase_noise_on_the_leakage() {
     // The shared LO leaves the leakage over 30 dB cleaner than phi itself (and than independent LOs).
     assert!(power_db(phi_variance / shared_error) > 30.0);
     assert!(power_db(independent_error / shared_error) > 30.0);
+}
+
+#[test]
+fn the_converters_latency_does_not_decorrelate_the_shared_lo() {
+    // 3.3 ns of converter latency (the realistic preset's) delays the received stream, phase
+    // noise included: the leakage still carries phi(t - tau_d - tau_p) - phi(t - tau_d), tau_p its
+    // RF delay (about 30 ps), so its error is the one without latency. A model that puts the
+    // latency between the up- and the down-conversion gives phi(t - tau_d - tau_p) - phi(t):
+    // measured -35.7 dB instead of -59.4 dB, about 6 dB on the noise floor.
+    let without = leakage_phase_noise_error(true, 0.0);
+    let with = leakage_phase_noise_error(true, 3.3);
+    let independent = leakage_phase_noise_error(false, 3.3);
+    println!(
+        "leakage phase-noise error, shared LO: {:.2} dB without latency, {:.2} dB with 3.3 ns; independent LOs with \
+         3.3 ns {:.1} dB",
+        power_db(without),
+        power_db(with),
+        power_db(independent)
+    );
+    assert!(power_db(with / without).abs() < 0.5, "3.3 ns changed the error by {:.2} dB", power_db(with / without));
+    // Independent LOs do not cancel, latency or not.
+    assert!(power_db(independent / with) > 30.0);
 }
 
 #[test]

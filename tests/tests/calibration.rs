@@ -279,3 +279,40 @@ fn calibrate_command_writes_a_file_the_daemon_applies() {
         rascened::daemon::Daemon::start(&other, setup, RunLimits { max_frames: Some(1) }).err().expect("refused");
     assert!(error.to_string().contains("carrier_hz"), "{error}");
 }
+
+/// `rascened calibrate` (background, then reflector) on the board of `config`, as the first
+/// test does; the table it writes.
+fn calibrate(config: &DaemonConfig, file: &Path) -> CalibrationTable {
+    let (setup, _) = open_sim_board(config, scene_file("anechoic.toml")).unwrap();
+    calibration::run(config, setup, &CalibrationStep::Background, 40, None, file).unwrap();
+    let (setup, _) = open_sim_board(config, scene_file("calibration.toml")).unwrap();
+    let reflector = CalibrationStep::Reflector { position_m: [0.0, 2.5, 0.0] };
+    calibration::run(config, setup, &reflector, 40, Some(file), file).unwrap()
+}
+
+#[test]
+fn calibration_brings_the_noise_floor_to_the_ideal_boards() {
+    // The floor of a calibrated empty frame: thermal noise plus what the shared LO's phase noise
+    // leaves of the 40 dB leakage, which no background removes (it differs every frame). The
+    // realistic preset's 3.3 ns converter latency delays the received stream, phase noise
+    // included, so it must not raise that residual (modelled between up- and down-conversion,
+    // it did: +6.2 dB). The same seed gives every board the same thermal noise samples.
+    let scratch = ScratchDir::new("calibration-floor");
+    let floor_db = |preset: ImpairmentPreset| {
+        let config = config(preset);
+        let table = calibrate(&config, &scratch.path().join("calibration.bin"));
+        let (grid, cells) = radio_frame(&config, &burst(&config, scene_file("anechoic.toml")), Some(&table));
+        10.0 * mean_power(&grid, &cells, 40..grid.n_range).log10()
+    };
+    let ideal = floor_db(ImpairmentPreset::None);
+    let calibrated = floor_db(ImpairmentPreset::Calibrated);
+    let realistic = floor_db(ImpairmentPreset::Realistic);
+    eprintln!(
+        "noise floor after calibration vs the ideal board: default preset (no latency) {:+.2} dB, realistic \
+         preset (3.3 ns latency) {:+.2} dB",
+        calibrated - ideal,
+        realistic - ideal
+    );
+    assert!((calibrated - ideal).abs() <= 0.5, "default preset's floor {:+.2} dB", calibrated - ideal);
+    assert!((realistic - ideal).abs() <= 0.5, "realistic preset's floor {:+.2} dB", realistic - ideal);
+}
