@@ -124,8 +124,9 @@ impl CirExtractor {
                 schedule.pair_of_symbol(s).filter(|_| one_pair_per_symbol).map(|(tx, rx)| tx * ELEMENTS_PER_ARRAY + rx);
             let gain = pair.map_or(Complex32::new(1.0, 0.0), |p| correction.pair_gain[p]);
             for (x, common) in waveform.symbol(s).iter().zip(&correction.per_subcarrier) {
-                equaliser.push(x.conj() / x.norm_sqr() * common * gain);
-                equaliser_factors.push(common * gain);
+                let factor = common * gain;
+                equaliser.push(equalise(*x, factor));
+                equaliser_factors.push(factor);
             }
         }
         let decoding = match schedule.decoding() {
@@ -231,8 +232,8 @@ impl CirExtractor {
             None => self.use_frame_equaliser = false,
             Some(x) => {
                 assert_eq!(x.len(), self.equaliser_factors.len(), "one X per symbol and valid subcarrier");
-                for ((e, f), x) in self.frame_equaliser.iter_mut().zip(&self.equaliser_factors).zip(x) {
-                    *e = f * x.conj() / x.norm_sqr();
+                for ((e, &f), &x) in self.frame_equaliser.iter_mut().zip(&self.equaliser_factors).zip(x) {
+                    *e = equalise(x, f);
                 }
                 self.use_frame_equaliser = true;
             }
@@ -363,6 +364,13 @@ impl CirExtractor {
     }
 }
 
+/// What Y(k) is multiplied by: `factor / X(k)` as `factor conj(X) / |X|^2`. One expression for the
+/// fill pattern's X and for a frame's own, so that a frame divided by the fill pattern's X given
+/// explicitly (a raw recording's) gives the very bits of one divided by the fill pattern.
+fn equalise(x: Complex32, factor: Complex32) -> Complex32 {
+    factor * x.conj() / x.norm_sqr()
+}
+
 /// The bins of the valid subcarriers in an IFFT of `ifft_size` (the FFT's, zero-padded: the
 /// negative frequencies move to its end).
 fn cir_bins(numerology: &OfdmNumerology, ifft_size: usize) -> Vec<usize> {
@@ -449,6 +457,62 @@ fn walsh_hadamard(v: &mut [Complex32], offset: usize, stride: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::dsp::grid::GridConfig;
+    use rascene_proto::geometry::ArrayGeometry;
+    use rascene_proto::modulation::tx_codes_per_unit;
+
+    /// The contract of `proto/MESSAGES.md` ("From the Rx burst to the cells") evaluated directly
+    /// in f64 against the extractor, on a burst whose every pair sees H(i) = G exactly (the Rx
+    /// burst is the Tx burst: Y = N * tx_codes_per_unit * X, so G = N TX_RATED_RMS_CODE / sqrt(V)):
+    /// h_p(n) = G / V * (sum_i w_i exp(+j 2 pi o_i n / M) + (w_{V/2-1} + w_{V/2}) / 2), the last
+    /// term the DC bin filled with the mean of its windowed neighbours, M = N * zero padding.
+    #[test]
+    fn a_flat_channel_gives_the_documented_cir() {
+        let numerology = OfdmNumerology::default();
+        let (n, v) = (numerology.fft_size, numerology.valid_subcarriers);
+        let waveform = SensingWaveform::fill_pattern(&numerology);
+        let mut burst = vec![0u8; numerology.frame_samples() * 4];
+        waveform.write_burst(&numerology, &mut burst);
+        let geometry = ArrayGeometry::default_for_wavelength(numerology.wavelength_m());
+        let virtual_array = VirtualArray::new(&geometry);
+        let grid = GridConfig { range_zero_padding: 2, ..GridConfig::default() }.resolve(&numerology).unwrap();
+        let m = grid.ifft_size;
+        let gain = n as f64 * tx_codes_per_unit(v) as f64;
+        for window in [RangeWindow::Hann, RangeWindow::Taylor] {
+            let mut extractor =
+                CirExtractor::new(&numerology, FrameSchedule::OneHot, &waveform, window, &virtual_array, &grid, None);
+            extractor.keep_pair_cirs();
+            let mut g = DMatrix::<f32>::zeros(2 * virtual_array.len(), grid.n_range);
+            extractor.process(&burst, &mut g);
+            let w: Vec<f64> = window.coefficients(v).iter().map(|&w| w as f64).collect();
+            let dc = (w[v / 2 - 1] + w[v / 2]) / 2.0;
+            let documented = |bin: usize| {
+                let sum: Complex64 = (0..v)
+                    .map(|i| {
+                        let phase =
+                            std::f64::consts::TAU * numerology.subcarrier_offset(i) as f64 * bin as f64 / m as f64;
+                        Complex64::from_polar(w[i], phase)
+                    })
+                    .sum();
+                (sum + dc) * gain / v as f64
+            };
+            let cirs = extractor.pair_cirs().unwrap();
+            let peak = documented(0).norm();
+            for pair in [0, 17, 255] {
+                for bin in [0, 1, 5] {
+                    let got = cirs[pair * grid.n_range + bin - grid.first_bin];
+                    let error = (Complex64::new(got.re as f64, got.im as f64) - documented(bin)).norm() / peak;
+                    assert!(
+                        error < 1e-5,
+                        "{window:?}, pair {pair}, bin {bin}: {got} vs {} ({error:.1e})",
+                        documented(bin)
+                    );
+                }
+            }
+            // The DC fill is in: without it bin 0 would lack 1 / sum(w) of itself (2e-3 for Hann).
+            assert!(dc / w.iter().sum::<f64>() > 1e-3);
+        }
+    }
 
     #[test]
     fn hadamard_grid_decoding_inverts_the_codes() {

@@ -89,6 +89,24 @@ mod tests {
         assert!(w[0] < 1e-4 && w[449] > 0.9999);
     }
 
+    /// The values of `proto/MESSAGES.md`'s formulas ("From the Rx burst to the cells"), computed
+    /// apart (Python, f64) for V = 900: Hann sin^2(pi (i + 1/2) / V), Taylor t_i / max_j t_j with
+    /// t_i = 1 + 2 sum_m F_m cos(2 pi m ((i + 1/2) / V - 1/2)), F = [0.341897, -0.0149965,
+    /// 0.00372906] for -35 dB and n-bar 4.
+    #[test]
+    fn windows_are_the_documented_midpoint_samples() {
+        let hann = RangeWindow::Hann.coefficients(900);
+        let taylor = RangeWindow::Taylor.coefficients(900);
+        for (i, expected) in [(0, 3.046_171_1e-6), (100, 0.118_101_99), (449, 0.999_996_95)] {
+            assert!((hann[i] as f64 - expected).abs() < 1e-7, "Hann w[{i}] = {} vs {expected}", hann[i]);
+        }
+        for (i, expected) in [(0, 0.167_800_59), (100, 0.286_840_27), (449, 1.0), (450, 1.0)] {
+            assert!((taylor[i] as f64 - expected).abs() < 1e-6, "Taylor w[{i}] = {} vs {expected}", taylor[i]);
+        }
+        // Normalised to the largest of the sampled values, which is exactly 1.
+        assert_eq!(taylor.iter().cloned().fold(0.0, f32::max), 1.0);
+    }
+
     /// Highest sidelobe (dB below the main lobe) and the -3 dB main-lobe width (bins) of a
     /// window's spectrum, 16 x zero-padded.
     fn sidelobes(w: &[f32]) -> (f64, f64) {
