@@ -133,21 +133,23 @@ struct ProcessingSections<'a> {
     numerology: &'a OfdmNumerology,
     sensing: &'a SensingConfig,
     grid: &'a GridConfig,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    geometry: &'a Option<ArrayGeometry>,
+    /// Always written, the default too: the default layout follows the carrier, and a reader of
+    /// the recording should not have to know how.
+    geometry: ArrayGeometry,
     outputs: &'a crate::outputs::OutputsConfig,
 }
 
 impl DaemonConfig {
     /// The sections the pipeline and its outputs are built from (numerology, sensing, grid,
     /// geometry, outputs), as TOML that [`DaemonConfig::from_toml_str`] reads back to the same
-    /// values: what a raw recording needs to be reprocessed (`<prefix>/config`).
+    /// values: what a raw recording needs to be reprocessed (`<prefix>/config`). `[geometry]` is
+    /// the geometry in use ([`DaemonConfig::geometry`]), written out when it is the default.
     pub fn processing_toml(&self) -> String {
         let sections = ProcessingSections {
             numerology: &self.numerology,
             sensing: &self.sensing,
             grid: &self.grid,
-            geometry: &self.geometry,
+            geometry: self.geometry(),
             outputs: &self.outputs,
         };
         toml::to_string(&sections).expect("the processing sections serialise to TOML")
@@ -277,7 +279,10 @@ mod tests {
         assert_eq!(back.numerology, config.numerology);
         assert_eq!(back.sensing, config.sensing);
         assert_eq!(back.grid, config.grid);
-        assert_eq!(back.geometry, config.geometry);
+        // The default geometry is written out, element by element.
+        assert_eq!(config.geometry, None);
+        assert_eq!(back.geometry, Some(config.geometry()));
+        assert!(config.processing_toml().contains("[geometry]"));
         assert_eq!(back.outputs, config.outputs);
         assert_eq!(back.grid.azimuth_step_deg, 2.5);
         // What is not the pipeline's stays out.

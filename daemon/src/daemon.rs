@@ -234,13 +234,14 @@ impl Daemon {
             }
             None => None,
         };
+        let pipeline = Pipeline::from_config(config, grid, calibration.as_ref());
         output_tables.describe_measurement(
             &numerology,
             config.sensing.schedule,
+            pipeline.fill_pattern_x(),
             calibration.as_ref(),
             config.processing_toml(),
         );
-        let pipeline = Pipeline::from_config(config, grid, calibration.as_ref());
 
         if let Some(warning) = config.realtime.lock_memory_if_configured() {
             warn!("{warning}");

@@ -114,6 +114,12 @@ impl Pipeline {
         &self.grid
     }
 
+    /// The X the fill pattern sends (symbols x valid subcarriers), what a frame without payload
+    /// is divided by: [`SensingWaveform::sent`] of the pipeline's waveform.
+    pub fn fill_pattern_x(&self) -> &[rascene_proto::Complex32] {
+        self.cir_setup.waveform.sent()
+    }
+
     pub fn cells(&self) -> usize {
         self.beamformer.cells()
     }

@@ -856,8 +856,14 @@ impl Reprocessor {
         let grid = config.grid.resolve(&numerology).map_err(|e| RecordingError::Setup(e.to_string()))?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
         let mut tables = crate::outputs::OutputTables::new(&config.outputs, &grid, frame_period_ns);
-        tables.describe_measurement(&numerology, config.sensing.schedule, calibration.as_ref(), String::new());
         let pipeline = crate::pipeline::Pipeline::from_config(&config, grid, calibration.as_ref());
+        tables.describe_measurement(
+            &numerology,
+            config.sensing.schedule,
+            pipeline.fill_pattern_x(),
+            calibration.as_ref(),
+            String::new(),
+        );
         let template = crate::daemon::header_template(&pipeline, false, calibration.is_some());
         let publisher = crate::publisher::RadioFramePublisher::new(prefix, pipeline.cells())?;
         let outputs = tables.into_outputs(prefix)?;

@@ -13,9 +13,11 @@ use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::radio_frame::RadioFrameHeader;
 use rascene_proto::schedule::FrameSchedule;
+use rascene_proto::Complex32;
 use rascened::dsp::grid::GridConfig;
 use rascened::dsp::tx::SensingWaveform;
 use rascened::dsp::window::RangeWindow;
+use rascened::outputs::{OutputTables, OutputsConfig};
 use rascened::pipeline::Pipeline;
 use rascened::publisher::RadioFramePublisher;
 use rascened::sim_backend::{board_parts, rx_buffer};
@@ -112,6 +114,34 @@ fn processing_and_publishing_a_frame_allocate_nothing() {
     let per_loan = iceoryx2_allocations_per_loan(pipeline.cells());
     assert!(per_loan <= 1, "iceoryx2 allocates {per_loan} times per loan");
     assert_eq!(published, 20 * per_loan, "allocations in 20 zero-copy publishes beyond iceoryx2's loans");
+}
+
+#[test]
+fn publishing_raw_frames_allocates_nothing() {
+    // Every raw frame carries the X of all its symbols: the fill pattern's (copied from the
+    // bytes encoded at start) or a payload frame's (encoded into the loaned sample).
+    let numerology = OfdmNumerology::default();
+    let (pipeline, burst) = default_pipeline(&numerology);
+    let mut config = OutputsConfig::default();
+    config.raw.enabled = true;
+    let grid = pipeline.grid().clone();
+    let mut tables = OutputTables::new(&config, &grid, 100_000_000);
+    tables.describe_measurement(&numerology, FrameSchedule::OneHot, pipeline.fill_pattern_x(), None, String::new());
+    let prefix = format!("rascene-test-{}-alloc-raw", std::process::id());
+    let outputs = tables.into_outputs(&prefix).unwrap();
+    let payload_x: Vec<Complex32> = pipeline.fill_pattern_x().iter().map(|x| x * Complex32::new(0.0, 1.0)).collect();
+    let publish =
+        |sent: Option<&[Complex32]>| outputs.publish_raw(&RadioFrameHeader::default(), &burst, sent, 0).unwrap();
+    publish(None);
+    publish(Some(&payload_x));
+    let published = allocations_in(|| {
+        for _ in 0..10 {
+            publish(None);
+            publish(Some(&payload_x));
+        }
+    });
+    let per_loan = iceoryx2_allocations_per_loan(pipeline.cells());
+    assert_eq!(published, 20 * per_loan, "allocations in 20 raw publishes beyond iceoryx2's loans");
 }
 
 /// Allocations of one bare iceoryx2 slice loan (and its drop), the library's own share.

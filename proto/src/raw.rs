@@ -1,7 +1,7 @@
 //! The raw sensing data, for offline reprocessing (documented in `proto/MESSAGES.md`), published
 //! when `[outputs.raw] enabled`:
-//! - `<prefix>/raw`: every frame's Rx burst as the ADC delivered it, with the exact X(k) its
-//!   sensing symbols carried when that was not the fill pattern (payload), user header
+//! - `<prefix>/raw`: every frame's Rx burst as the ADC delivered it, with the exact X(k) of
+//!   every sensing symbol (payload or the fill pattern, any schedule), user header
 //!   [`RawFrameHeader`], payload `[u8]`;
 //! - `<prefix>/calibration`: the calibration in effect, the calibration file's bytes
 //!   (`CALIBRATION.md`), user header [`CalibrationHeader`], history 1: published at start and at
@@ -32,8 +32,8 @@ pub const CONFIG_SERVICE: &str = "config";
 pub const CONFIG_MAGIC: u32 = 0x5253_4346;
 pub const CONFIG_VERSION: u32 = 1;
 
-/// A raw frame is about 1 MiB: fewer subscribers and buffered samples than the radio frame
-/// (a recorder or two), so the shared memory stays near 30 MB.
+/// A raw frame is 3.17 MB (Rx burst and X): fewer subscribers and buffered samples than the
+/// radio frame (a recorder or two), so the shared memory holds 27 of them, 86 MB.
 pub const RAW_QOS: OutputQos = OutputQos {
     history_size: 1,
     subscriber_max_buffer_size: 4,
@@ -78,9 +78,9 @@ crate::described_struct! {
         pub symbols: u32,
         /// FFT size plus cyclic prefix.
         pub samples_per_symbol: u32,
-        /// 0: the sensing symbols carried the fill pattern (`rascene_proto::modulation`). Otherwise
-        /// the exact X of that many symbols follows the burst: `valid_subcarriers` complex values
-        /// per symbol, f32 re then im.
+        /// `symbols`: the exact X of every symbol follows the burst, `valid_subcarriers` complex
+        /// values per symbol, f32 re then im, the fill pattern's too. 0 only in recordings made
+        /// before the X was always written: the fill pattern (`rascene_proto::modulation`).
         pub sent_symbols: u32,
         pub valid_subcarriers: u32,
         /// 0 one-hot, 1 Hadamard.

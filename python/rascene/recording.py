@@ -285,8 +285,9 @@ class RawFrameParts(NamedTuple):
 
     # The Rx burst: symbols * samples_per_symbol samples of (I, Q), int16.
     rx_iq: npt.NDArray[np.int16]
-    # The exact X(k) of the sensing symbols, shape (sent_symbols, valid_subcarriers);
-    # (0, valid_subcarriers) when they carried the fill pattern.
+    # The exact X(k) of the sensing symbols, shape (sent_symbols, valid_subcarriers): every
+    # symbol's, payload or fill pattern, any schedule ((0, valid_subcarriers) only in
+    # recordings made before the X was always written: then the fill pattern).
     sent_x: npt.NDArray[np.complex64]
 
     def rx_complex(self) -> npt.NDArray[np.complex64]:

@@ -767,6 +767,8 @@ def test_live_raw_frames_and_calibration(recorded: LiveRecording) -> None:
             )
             assert (int(h["magic"]), int(h["version"])) == (RAW_MAGIC, 1)
             assert rx_bytes == symbols * per_symbol * 4 > 0
+            # The X of every symbol, the fill pattern's too.
+            assert sent == symbols
             assert message.payload.dtype == np.uint8
             assert (
                 message.payload.size

@@ -10,9 +10,13 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
+use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::radio_frame::{service_name, RadioFrameHeader, FLAG_SIMULATED, RADIO_FRAME_SERVICE};
+use rascene_proto::raw::{ConfigHeader, RawFrameHeader};
 use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProcess, ScratchDir};
 use rascene_tests::{unique_prefix, FrameSubscriber, ReceivedFrame};
+use rascened::config::DaemonConfig;
+use rascened::pipeline::Pipeline;
 use rascened::recording::{NativeKind, Recording};
 
 const FRAMES: u64 = 15;
@@ -91,6 +95,53 @@ fn replay(recording: &Path, args: &[&str]) -> (Vec<ReceivedFrame>, Duration, Str
     (frames, took, text)
 }
 
+/// Checks what makes a raw recording self-contained and returns its raw frames' count: the
+/// recorded configuration holds `[geometry]` (the default's positions too), and every raw frame
+/// the exact X of every symbol, the very values the pipeline of that configuration divides by
+/// (these runs send no payload: the fill pattern's).
+fn assert_raw_frames_are_self_contained(path: &Path) -> usize {
+    let recording = Recording::open(path).unwrap();
+    let (mut config, mut raw_frames) = (None, Vec::new());
+    for message in recording.messages().unwrap() {
+        let message = message.unwrap();
+        match recording.native_kind(&message.channel).unwrap() {
+            Some(NativeKind::Config) => {
+                let toml = std::str::from_utf8(&message.data[std::mem::size_of::<ConfigHeader>()..]).unwrap();
+                assert!(toml.contains("[geometry]"), "the recorded configuration:\n{toml}");
+                config = Some(DaemonConfig::from_toml_str(toml).unwrap());
+            }
+            Some(NativeKind::Raw) => raw_frames.push(message.data.into_owned()),
+            _ => {}
+        }
+    }
+    let config = config.expect("a recorded configuration");
+    let default_geometry = ArrayGeometry::default_for_wavelength(config.numerology.wavelength_m());
+    assert_eq!(config.geometry, Some(default_geometry), "the default geometry, written out");
+    let pipeline = Pipeline::from_config(&config, config.grid.resolve(&config.numerology).unwrap(), None);
+    let fill_x = pipeline.fill_pattern_x();
+    let n = &config.numerology;
+    assert_eq!(fill_x.len(), n.symbols_per_frame * n.valid_subcarriers);
+    for data in &raw_frames {
+        let header_size = std::mem::size_of::<RawFrameHeader>();
+        let header: RawFrameHeader = bytemuck::pod_read_unaligned(&data[..header_size]);
+        assert_eq!(header.sent_symbols, header.symbols, "frame {}: X of every symbol", header.sequence);
+        assert_eq!(data.len() - header_size, header.number_of_elements as usize);
+        let x_bytes = &data[header_size + header.rx_bytes as usize..];
+        assert_eq!(x_bytes.len(), 8 * fill_x.len(), "frame {}", header.sequence);
+        let differing = x_bytes
+            .chunks_exact(8)
+            .zip(fill_x)
+            .filter(|(b, x)| {
+                let re = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+                let im = f32::from_le_bytes([b[4], b[5], b[6], b[7]]);
+                (re.to_bits(), im.to_bits()) != (x.re.to_bits(), x.im.to_bits())
+            })
+            .count();
+        assert_eq!(differing, 0, "frame {}: recorded X values other than the pipeline's", header.sequence);
+    }
+    raw_frames.len()
+}
+
 /// Every received frame equals the recorded frame of its sequence, bit for bit, and at least
 /// `at_least` were received (a subscriber opened after the first publish misses a few; one that
 /// does not keep up with `--max-rate` loses some, as iceoryx2's safe overflow says).
@@ -159,6 +210,7 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     assert_eq!(count(NativeKind::Calibration), 1, "the calibration in effect (none), once: {channels:?}");
     assert_eq!(count(NativeKind::Config), 1, "the processing configuration, once: {channels:?}");
     assert!(count(NativeKind::VoxelGrid) >= FRAMES - 1 && count(NativeKind::Points) >= FRAMES - 1, "{channels:?}");
+    assert_eq!(assert_raw_frames_are_self_contained(&path) as u64, count(NativeKind::Raw));
 
     // The target at 3.0 m, +20 degrees azimuth is in its place in every recorded frame.
     let (recorded, span) = recorded_frames(&path);
@@ -198,4 +250,40 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     let (received, _, text) = replay(&path, &["--max-rate"]);
     assert!(text.contains(&format!("/radio_frame: {FRAMES} published")), "{text}");
     assert_bit_exact("replayed", &received, &recorded, 1);
+}
+
+#[test]
+fn a_hadamard_raw_recording_carries_its_x_and_reprocesses_bit_exactly() {
+    let scratch = ScratchDir::new("recording-hadamard");
+    let config = scratch.path().join("rascened.toml");
+    std::fs::write(
+        &config,
+        "[payload]\nenabled = false\n[outputs.raw]\nenabled = true\n[sensing]\nschedule = \"hadamard\"\n",
+    )
+    .unwrap();
+    let prefix = unique_prefix("record-hadamard");
+    let mut daemon = DaemonProcess::start(scratch.path(), "rascened.log", &config, &prefix, &["--sim"]);
+    wait_for_radio_frame_service(&prefix, Duration::from_secs(60), &mut daemon);
+    let path = scratch.path().join("hadamard.mcap");
+    let frames = 5;
+    let text = rascene(&[
+        "--prefix",
+        &prefix,
+        "record",
+        "--raw",
+        "--frames",
+        &frames.to_string(),
+        "-o",
+        path.to_str().unwrap(),
+    ]);
+    assert!(text.contains(&format!("{frames} radio frames")), "{text}");
+    daemon.signal("INT");
+    daemon.wait_exit(Duration::from_secs(10));
+
+    let raw_frames = assert_raw_frames_are_self_contained(&path);
+    assert!(raw_frames as u64 >= frames - 1, "{raw_frames} raw frames");
+    let (recorded, _) = recorded_frames(&path);
+    let (received, _, text) = replay(&path, &["--reprocess", "--max-rate"]);
+    assert!(text.contains(&format!("{raw_frames} frames reprocessed")), "{text}");
+    assert_bit_exact("reprocessed Hadamard", &received, &recorded, 1);
 }

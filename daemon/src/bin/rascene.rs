@@ -56,7 +56,8 @@ enum Command {
         #[arg(long, short, value_name = "FILE")]
         output: PathBuf,
         /// Also the raw Rx bursts with their exact X and the calibration in effect, for bit-exact
-        /// reprocessing (needs the daemon's `[outputs.raw] enabled = true`; about 11 MB/s).
+        /// reprocessing (needs the daemon's `[outputs.raw] enabled = true`; 3.17 MB per frame,
+        /// about 32 MB/s).
         #[arg(long)]
         raw: bool,
         /// Stop after this many radio frames.

@@ -5,8 +5,9 @@
 //! - [`window`]: `<prefix>/window`, at every keyframe the last keyframes' voxel grids (or radio
 //!   frames) with their poses and relative transforms;
 //! - `<prefix>/cir` (off by default, `[outputs.cir]`): every pair's CIR;
-//! - `<prefix>/raw` and `<prefix>/calibration` (off by default, `[outputs.raw]`): every frame's
-//!   Rx burst with the exact X it sent, and the calibration in effect, for bit-exact offline
+//! - `<prefix>/raw`, `<prefix>/calibration` and `<prefix>/config` (off by default,
+//!   `[outputs.raw]`): every frame's Rx burst with the exact X it sent (payload or fill pattern),
+//!   the calibration in effect and the processing configuration, for bit-exact offline
 //!   reprocessing.
 //!
 //! Tables and the window's ring are built once at start; per frame nothing allocates.
@@ -65,7 +66,8 @@ pub struct CirConfig {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RawConfig {
-    /// Publish them (off by default: one copy of the Rx burst, about 1.1 MB, per frame).
+    /// Publish them (off by default: one copy of the Rx burst and of the X, 3.17 MB with the
+    /// default numerology, per frame).
     pub enabled: bool,
 }
 
@@ -84,6 +86,8 @@ pub struct OutputTables {
     points: Option<(PointDetector, PointsHeader)>,
     window: Option<KeyframeWindow>,
     raw: Option<RawFrameHeader>,
+    /// The fill pattern's X as a raw frame carries it ([`x_bytes`]), encoded once.
+    fill_x: Vec<u8>,
     calibration: Option<Vec<u8>>,
     /// The processing sections of the configuration, for `<prefix>/config`.
     processing_config: String,
@@ -120,15 +124,27 @@ impl OutputTables {
             ..CirHeader::default()
         });
         let raw = config.raw.enabled.then(RawFrameHeader::default);
-        OutputTables { cir, voxel_grid, points, window, raw, calibration: None, processing_config: String::new() }
+        OutputTables {
+            cir,
+            voxel_grid,
+            points,
+            window,
+            raw,
+            fill_x: Vec::new(),
+            calibration: None,
+            processing_config: String::new(),
+        }
     }
 
-    /// Tells the CIR and raw headers how the frames are measured, and the raw output the
-    /// calibration and the configuration (`DaemonConfig::processing_toml`) the daemon starts with.
+    /// Tells the CIR and raw headers how the frames are measured, and the raw output the X of
+    /// the fill pattern (`Pipeline::fill_pattern_x`: what the sensing symbols carry when no
+    /// payload does), the calibration and the configuration (`DaemonConfig::processing_toml`)
+    /// the daemon starts with.
     pub fn describe_measurement(
         &mut self,
         numerology: &OfdmNumerology,
         schedule: FrameSchedule,
+        fill_x: &[Complex32],
         calibration: Option<&CalibrationTable>,
         processing_config: String,
     ) {
@@ -147,6 +163,8 @@ impl OutputTables {
             header.samples_per_symbol = numerology.symbol_len() as u32;
             header.valid_subcarriers = numerology.valid_subcarriers as u32;
             header.schedule = schedule;
+            assert_eq!(fill_x.len(), numerology.symbols_per_frame * numerology.valid_subcarriers, "one X per symbol");
+            self.fill_x = x_bytes(fill_x).collect();
             self.calibration = calibration.map(CalibrationTable::to_bytes);
         }
     }
@@ -211,7 +229,14 @@ impl OutputTables {
                     ..ConfigHeader::default()
                 };
                 configs.publish_len(config.len(), header, |out, _| copy_into(out, config))?;
-                let mut raw = RawOutput { template, frames, calibrations, configs, calibrations_published: 0 };
+                let mut raw = RawOutput {
+                    template,
+                    fill_x: self.fill_x,
+                    frames,
+                    calibrations,
+                    configs,
+                    calibrations_published: 0,
+                };
                 raw.publish_calibration(self.calibration.as_deref(), 0)?;
                 Some(raw)
             }
@@ -224,6 +249,8 @@ impl OutputTables {
 struct RawOutput {
     /// Carries the crc of the calibration in effect.
     template: RawFrameHeader,
+    /// [`OutputTables::fill_x`]: copied as it is into every frame without payload.
+    fill_x: Vec<u8>,
     frames: SamplePublisher<u8, RawFrameHeader>,
     calibrations: SamplePublisher<u8, CalibrationHeader>,
     configs: SamplePublisher<u8, ConfigHeader>,
@@ -247,6 +274,14 @@ impl RawOutput {
         self.template.calibration_crc32 = crc32;
         Ok(())
     }
+}
+
+/// X as a raw frame carries it: per value f32 re then f32 im, little-endian (`proto/MESSAGES.md`).
+fn x_bytes(x: &[Complex32]) -> impl Iterator<Item = u8> + '_ {
+    x.iter().flat_map(|x| {
+        let (re, im) = (x.re.to_le_bytes(), x.im.to_le_bytes());
+        [re[0], re[1], re[2], re[3], im[0], im[1], im[2], im[3]]
+    })
 }
 
 fn copy_into<T: Copy>(out: &mut [MaybeUninit<T>], values: &[T]) {
@@ -297,8 +332,9 @@ impl Outputs {
         voxel_grid.chain(points).chain(window).chain(cir).chain(raw).map(str::to_string).collect()
     }
 
-    /// Publishes the frame's Rx burst and the exact X it sent (`None`: the fill pattern) on
-    /// `<prefix>/raw`, when enabled.
+    /// Publishes the frame's Rx burst and the exact X it sent (`None`: the fill pattern, whose X
+    /// is written all the same) on `<prefix>/raw`, when enabled. Every frame carries the X of
+    /// all its symbols, whatever the schedule: a reader needs nothing else to divide by.
     pub fn publish_raw(
         &self,
         frame: &RadioFrameHeader,
@@ -311,20 +347,23 @@ impl Outputs {
         header.stamp_from(frame);
         header.clipped_samples = clipped_samples;
         let rx = &rx[..header.rx_bytes as usize];
-        let sent = sent.unwrap_or_default();
-        header.sent_symbols = (sent.len() / header.valid_subcarriers as usize) as u32;
-        let len =
-            RawFrameHeader::payload_bytes(rx.len(), header.sent_symbols as usize, header.valid_subcarriers as usize);
+        if let Some(sent) = sent {
+            assert_eq!(sent.len() * 8, raw.fill_x.len(), "one X per symbol and valid subcarrier");
+        }
+        header.sent_symbols = header.symbols;
+        let len = RawFrameHeader::payload_bytes(rx.len(), header.symbols as usize, header.valid_subcarriers as usize);
         header.number_of_elements = len as u32;
         raw.calibrations.connect_new_subscribers();
         raw.configs.connect_new_subscribers();
         raw.frames.publish_len(len, header, |out, _| {
             let (burst, symbols) = out.split_at_mut(rx.len());
             copy_into(burst, rx);
-            for (slot, x) in symbols.chunks_exact_mut(8).zip(sent) {
-                let (re, im) = slot.split_at_mut(4);
-                copy_into(re, &x.re.to_le_bytes());
-                copy_into(im, &x.im.to_le_bytes());
+            match sent {
+                Some(sent) => symbols.iter_mut().zip(x_bytes(sent)).for_each(|(slot, byte)| {
+                    slot.write(byte);
+                }),
+                // The fill pattern's bytes, encoded at start: one copy.
+                None => copy_into(symbols, &raw.fill_x),
             }
         })
     }
