@@ -22,8 +22,8 @@
 //! IFFT per radiating symbol, only when the latency is not zero), never rounded to samples.
 //! Folding it into H instead (a delay between the up- and the down-conversion) would make the
 //! leakage carry phi(t - tau_d - tau_p) - phi(t): with 3.3 ns its phase-noise error rose from
-//! -59.4 to -35.7 dB of the leakage, about 6 dB on the noise floor, which no calibration removes
-//! (it differs every frame).
+//! -59.4 to -35.7 dB of the leakage, 6.4 dB on the calibrated noise floor, which no calibration
+//! removes (it differs every frame).
 //!
 //! The channel acts on every FFT bin, the whole band the converters pass; proto's valid
 //! subcarriers are a subset. All scaling (DAC codes -> sqrt(W) at the element's rated power,

@@ -296,7 +296,8 @@ fn calibration_brings_the_noise_floor_to_the_ideal_boards() {
     // leaves of the 40 dB leakage, which no background removes (it differs every frame). The
     // realistic preset's 3.3 ns converter latency delays the received stream, phase noise
     // included, so it must not raise that residual (modelled between up- and down-conversion,
-    // it did: +6.2 dB). The same seed gives every board the same thermal noise samples.
+    // it did: +6.39 dB, against +0.29 dB now and +0.21 dB for the default preset, which has no
+    // latency). The same seed gives every board the same thermal noise samples.
     let scratch = ScratchDir::new("calibration-floor");
     let floor_db = |preset: ImpairmentPreset| {
         let config = config(preset);
