@@ -62,7 +62,7 @@ impl Chain {
         Chain {
             cells: vec![MaybeUninit::uninit(); pipeline.cells()],
             voxels: vec![MaybeUninit::uninit(); resampler.voxels()],
-            detector: PointDetector::new(&PointsConfig::default(), grid),
+            detector: PointDetector::for_default_board(&PointsConfig::default(), grid),
             resampler,
             pipeline,
         }

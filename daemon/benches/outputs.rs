@@ -32,7 +32,7 @@ fn outputs(c: &mut Criterion) {
     let resampler = VoxelResampler::new(&VoxelGridConfig::default(), &grid);
     let mut voxels = vec![MaybeUninit::<f32>::uninit(); resampler.voxels()];
     c.bench_function("voxel_grid_default", |b| b.iter(|| resampler.resample(black_box(&frame), &mut voxels)));
-    let mut detector = PointDetector::new(&PointsConfig::default(), &grid);
+    let mut detector = PointDetector::for_default_board(&PointsConfig::default(), &grid);
     c.bench_function("points_default", |b| b.iter(|| black_box(detector.detect(black_box(&frame)).len())));
 }
 

@@ -219,7 +219,8 @@ impl Daemon {
         waveform.write_burst(&numerology, board.tx_samples_mut());
         let grid = config.grid.resolve(&numerology)?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
-        let mut output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns);
+        let point_spread = crate::dsp::point_spread::PointSpread::of_config(config, &grid);
+        let mut output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns, point_spread);
         let calibration = match &config.sensing.calibration_file {
             Some(path) => {
                 let table = crate::calibration::load(path, &numerology).map_err(DaemonError::Calibration)?;

@@ -142,7 +142,7 @@ fn render(
     let (points, source) = match given_points {
         Some(points) => (points, Detections::Given),
         None => {
-            detected = PointDetector::new(&PointsConfig::default(), &grid).detect(cells).to_vec();
+            detected = PointDetector::for_default_board(&PointsConfig::default(), &grid).detect(cells).to_vec();
             (detected.as_slice(), Detections::DetectedHere)
         }
     };
@@ -851,6 +851,7 @@ mod tests {
             range_m: range,
             azimuth_deg: azimuth,
             elevation_deg: 0.0,
+            flags: 0,
         };
         let (png_bytes, charts) =
             render(&header, &cells, Some(std::slice::from_ref(&given)), &QuicklookOptions::default()).unwrap();

@@ -855,7 +855,8 @@ impl Reprocessor {
         };
         let grid = config.grid.resolve(&numerology).map_err(|e| RecordingError::Setup(e.to_string()))?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
-        let mut tables = crate::outputs::OutputTables::new(&config.outputs, &grid, frame_period_ns);
+        let point_spread = crate::dsp::point_spread::PointSpread::of_config(&config, &grid);
+        let mut tables = crate::outputs::OutputTables::new(&config.outputs, &grid, frame_period_ns, point_spread);
         tables.describe_measurement(&numerology, config.sensing.schedule, calibration.as_ref(), String::new());
         let pipeline = crate::pipeline::Pipeline::from_config(&config, grid, calibration.as_ref());
         let template = crate::daemon::header_template(&pipeline, false, calibration.is_some());

@@ -11,13 +11,14 @@ use crate::radio_frame::RadioFrameHeader;
 
 /// "RASP".
 pub const MAGIC: u32 = 0x5241_5350;
-pub const VERSION: u32 = 1;
+/// 2: [`Point`] gained `flags` (32 bytes).
+pub const VERSION: u32 = 2;
 
 /// Service name suffix; the full name is `<prefix>/points`.
 pub const POINTS_SERVICE: &str = "points";
 
 crate::described_struct! {
-    /// One detection. 28 bytes, alignment 4, field order fixed.
+    /// One detection. 32 bytes, alignment 4, field order fixed.
     #[repr(C)]
     #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
     #[type_name("rascene::Point")]
@@ -32,8 +33,21 @@ crate::described_struct! {
         pub range_m: f32,
         pub azimuth_deg: f32,
         pub elevation_deg: f32,
+        /// `POINT_FLAG_*` bits: where the detection lies on the radio frame's grid edge.
+        pub flags: u32,
     }
 }
+
+/// [`Point::flags`]: detected at the outermost azimuth cell (the grid's first or last). The
+/// response peaks there or beyond the grid: the target may lie outside the azimuth span, and
+/// `azimuth_deg` is that cell's centre (not interpolated), the grid's limit.
+pub const POINT_FLAG_AZIMUTH_EDGE: u32 = 1 << 0;
+/// [`Point::flags`]: detected at the outermost elevation cell; `elevation_deg` is that cell's
+/// centre, the grid's limit, and the target may lie beyond it.
+pub const POINT_FLAG_ELEVATION_EDGE: u32 = 1 << 1;
+/// [`Point::flags`]: detected at the first or last range cell of the grid; `range_m` is that
+/// cell's centre, the grid's limit, and the target may lie beyond it.
+pub const POINT_FLAG_RANGE_EDGE: u32 = 1 << 2;
 
 crate::described_struct! {
     /// The header of every point cloud. 112 bytes, alignment 8, field order fixed. Bytes 8..96
@@ -107,7 +121,7 @@ mod tests {
 
     #[test]
     fn layouts_are_pinned() {
-        assert_eq!((size_of::<Point>(), align_of::<Point>()), (28, 4));
+        assert_eq!((size_of::<Point>(), align_of::<Point>()), (32, 4));
         let point = [
             offset_of!(Point, x_m),
             offset_of!(Point, y_m),
@@ -116,8 +130,9 @@ mod tests {
             offset_of!(Point, range_m),
             offset_of!(Point, azimuth_deg),
             offset_of!(Point, elevation_deg),
+            offset_of!(Point, flags),
         ];
-        assert_eq!(point, [0, 4, 8, 12, 16, 20, 24]);
+        assert_eq!(point, [0, 4, 8, 12, 16, 20, 24, 28]);
         assert_eq!((size_of::<PointsHeader>(), align_of::<PointsHeader>()), (112, 8));
         let offsets = [
             (offset_of!(PointsHeader, magic), 0),

@@ -12,7 +12,13 @@ import numpy as np
 import numpy.typing as npt
 
 MAGIC = 0x52415350  # ASCII "RASP" as a big-endian u32
-VERSION = 1
+VERSION = 2  # 2: `Point` gained `flags` (32 bytes)
+
+# `Point.flags` bits: the detection lies at the radio frame grid's edge, and the target may lie
+# beyond it; that axis's coordinate is the edge cell's centre, the grid's limit.
+POINT_FLAG_AZIMUTH_EDGE = 1 << 0  # outermost azimuth cell
+POINT_FLAG_ELEVATION_EDGE = 1 << 1  # outermost elevation cell
+POINT_FLAG_RANGE_EDGE = 1 << 2  # first or last range cell
 
 
 def points_service_name(prefix: str = "rascene") -> str:
@@ -21,7 +27,7 @@ def points_service_name(prefix: str = "rascene") -> str:
 
 
 class Point(ctypes.Structure):
-    """One detection (28 bytes, alignment 4)."""
+    """One detection (32 bytes, alignment 4)."""
 
     _fields_ = [
         # Sensor-frame position (x right, y boresight, z up), m.
@@ -34,6 +40,8 @@ class Point(ctypes.Structure):
         ("range_m", ctypes.c_float),
         ("azimuth_deg", ctypes.c_float),
         ("elevation_deg", ctypes.c_float),
+        # POINT_FLAG_* bits.
+        ("flags", ctypes.c_uint32),
     ]
 
     @staticmethod
@@ -80,7 +88,7 @@ _POINT_FIELDS = [name for name, *_ in Point._fields_]
 POINT_DTYPE: np.dtype[np.void] = np.dtype(
     {
         "names": _POINT_FIELDS,
-        "formats": ["<f4"] * len(_POINT_FIELDS),
+        "formats": ["<u4" if name == "flags" else "<f4" for name in _POINT_FIELDS],
         "offsets": [getattr(Point, name).offset for name in _POINT_FIELDS],
         "itemsize": ctypes.sizeof(Point),
     }

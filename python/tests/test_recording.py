@@ -37,7 +37,17 @@ from rascene import (
 )
 from rascene.cir import CirHeader
 from rascene.points import MAGIC as POINTS_MAGIC
-from rascene.points import POINT_DTYPE, Point, PointsHeader, point_array, points_service_name
+from rascene.points import (
+    POINT_DTYPE,
+    POINT_FLAG_AZIMUTH_EDGE,
+    POINT_FLAG_ELEVATION_EDGE,
+    POINT_FLAG_RANGE_EDGE,
+    Point,
+    PointsHeader,
+    point_array,
+    points_service_name,
+)
+from rascene.points import VERSION as POINTS_VERSION
 from rascene.recording import (
     CALIBRATION_MAGIC,
     MESSAGE_ENCODING,
@@ -214,8 +224,8 @@ def test_voxel_grid_header_layout() -> None:
 
 
 def test_points_layouts() -> None:
-    assert (ctypes.sizeof(Point), ctypes.alignment(Point)) == (28, 4)
-    assert list(offsets_of(Point).values()) == [0, 4, 8, 12, 16, 20, 24]
+    assert (ctypes.sizeof(Point), ctypes.alignment(Point)) == (32, 4)
+    assert list(offsets_of(Point).values()) == [0, 4, 8, 12, 16, 20, 24, 28]
     assert (ctypes.sizeof(PointsHeader), ctypes.alignment(PointsHeader)) == (112, 8)
     assert offsets_of(PointsHeader) == {
         "magic": 0, "version": 4, "sequence": 8, "hw_timestamp_ns": 16, "sys_timestamp_ns": 24,
@@ -226,22 +236,29 @@ def test_points_layouts() -> None:
         "rascene::Point",
         "rascene::PointsHeader",
     )
-    assert POINT_DTYPE.itemsize == 28
+    assert POINT_DTYPE.itemsize == 32
+    assert POINT_DTYPE["flags"] == np.dtype("<u4")
+    # As proto/src/points.rs POINT_FLAG_*.
+    assert (POINT_FLAG_AZIMUTH_EDGE, POINT_FLAG_ELEVATION_EDGE, POINT_FLAG_RANGE_EDGE) == (1, 2, 4)
     assert POINT_DTYPE.names == tuple(offsets_of(Point))
     assert points_service_name("p") == "p/points"
 
 
 def test_point_array_and_voxel_cube() -> None:
-    points = (Point * 2)(Point(1, 2, 3, 4, 5, 6, 7), Point(-1, -2, -3, 40, 50, 60, 70))
-    header = PointsHeader(magic=POINTS_MAGIC, version=1, number_of_elements=2)
+    edges = POINT_FLAG_AZIMUTH_EDGE | POINT_FLAG_RANGE_EDGE
+    points = (Point * 2)(Point(1, 2, 3, 4, 5, 6, 7, 0), Point(-1, -2, -3, 40, 50, 60, 70, edges))
+    header = PointsHeader(magic=POINTS_MAGIC, version=POINTS_VERSION, number_of_elements=2)
     array = point_array(header, points)
     assert array["x_m"].tolist() == [1.0, -1.0]
     assert array["elevation_deg"].tolist() == [7.0, 70.0]
+    assert array["flags"].tolist() == [0, 0b101]
     assert point_array(header, bytes(points))["intensity"].tolist() == [4.0, 40.0]
     with pytest.raises(ValueError, match="payload of 1 points; the header says 2"):
-        point_array(header, bytes(points)[:28])
-    with pytest.raises(ValueError, match="not whole 28-byte points"):
+        point_array(header, bytes(points)[:32])
+    with pytest.raises(ValueError, match="not whole 32-byte points"):
         point_array(header, bytes(points)[:30])
+    with pytest.raises(ValueError, match="version 1"):
+        point_array(PointsHeader(magic=POINTS_MAGIC, version=1, number_of_elements=2), points)
 
     grid = VoxelGridHeader(magic=VOXEL_GRID_MAGIC, version=1, number_of_elements=24, voxel_m=0.5)
     grid.dims[:] = [2, 3, 4]

@@ -8,8 +8,13 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use nalgebra::Vector3;
+use rascene_hwsim::Scene;
 use rascene_proto::geometry::spherical;
-use rascene_proto::points::{Point, PointsHeader, MAGIC as POINTS_MAGIC, POINTS_SERVICE, VERSION as POINTS_VERSION};
+use rascene_proto::points::{
+    Point, PointsHeader, MAGIC as POINTS_MAGIC, POINTS_SERVICE, POINT_FLAG_AZIMUTH_EDGE, POINT_FLAG_RANGE_EDGE,
+    VERSION as POINTS_VERSION,
+};
 use rascene_proto::radio_frame::{
     service_name, RadioFrameHeader, FLAG_POSE_VALID, FLAG_SIMULATED, RADIO_FRAME_SERVICE,
 };
@@ -179,7 +184,7 @@ fn two_points_at_4m_are_exactly_two_detections_at_their_positions() {
     for (h, points) in receive_points(&config.publish.service_prefix, 4) {
         assert_eq!((h.magic, h.version), (POINTS_MAGIC, POINTS_VERSION));
         assert_eq!(h.flags & (FLAG_SIMULATED | FLAG_POSE_VALID), FLAG_SIMULATED | FLAG_POSE_VALID);
-        assert_eq!((h.threshold_db, h.min_range_m), (20.0, 1.0));
+        assert_eq!((h.threshold_db, h.min_range_m), (15.0, 1.0));
         assert_eq!(
             (h.number_of_elements as usize, h.detections),
             (points.len(), 2),
@@ -216,7 +221,9 @@ fn two_points_at_4m_are_exactly_two_detections_at_their_positions() {
 fn an_empty_scene_has_no_points_beyond_the_leakage_zone() {
     let config = test_config("points0");
     let sim = start_sim_daemon(config.clone(), point_scene(&[]), RunLimits::default());
-    for (h, points) in receive_points(&config.publish.service_prefix, 6) {
+    // No point in 20 frames (the detector's measured false-alarm rate on noise is far lower:
+    // proto/MESSAGES.md).
+    for (h, points) in receive_points(&config.publish.service_prefix, EMPTY_SCENE_FRAMES) {
         assert_eq!((h.number_of_elements, h.detections), (0, 0), "frame {}: {points:?}", h.sequence);
         assert!(points.is_empty());
     }
@@ -230,4 +237,228 @@ fn an_empty_scene_has_no_points_beyond_the_leakage_zone() {
         assert!(points.iter().all(|p| p.range_m < 1.0), "frame {}: {points:?}", h.sequence);
     }
     drop(sim);
+}
+
+/// Frames of the empty scene that must be free of points.
+const EMPTY_SCENE_FRAMES: usize = 20;
+
+/// Frames over which each detection probability is measured: 20, so >= 95 % is at most one miss.
+const DETECTION_FRAMES: usize = 20;
+
+/// How far a point may lie from its target: range, azimuth, elevation (the two-way beam is
+/// 9.2 deg wide in azimuth and some 40 deg in elevation, with three virtual rows).
+const POINT_TOLERANCE: (f64, f64, f64) = (0.1, 2.0, 4.0);
+
+/// The point of `points` nearest `target` (range, azimuth deg, elevation deg) within
+/// [`POINT_TOLERANCE`].
+fn point_of(points: &[Point], target: (f64, f64, f64)) -> Option<&Point> {
+    points
+        .iter()
+        .filter(|p| {
+            (p.range_m as f64 - target.0).abs() <= POINT_TOLERANCE.0
+                && (p.azimuth_deg as f64 - target.1).abs() <= POINT_TOLERANCE.1
+                && (p.elevation_deg as f64 - target.2).abs() <= POINT_TOLERANCE.2
+        })
+        .min_by(|a, b| (a.range_m as f64 - target.0).abs().total_cmp(&(b.range_m as f64 - target.0).abs()))
+}
+
+/// Runs the default configuration on point targets (range m, azimuth deg, elevation deg, RCS
+/// dBsm) for [`DETECTION_FRAMES`] frames; per target, the frames in which a point of its own
+/// (no other target's) lies within [`POINT_TOLERANCE`]. Also returns the point clouds.
+fn detected_frames(test: &str, targets: &[(f64, f64, f64, f64)]) -> (Vec<usize>, Vec<Vec<Point>>) {
+    let config = test_config(test);
+    let scene = point_scene(&targets.iter().map(|&(r, az, el, rcs)| (at(r, az, el), rcs)).collect::<Vec<_>>());
+    let sim = start_sim_daemon(config.clone(), scene, RunLimits::default());
+    let clouds: Vec<Vec<Point>> =
+        receive_points(&config.publish.service_prefix, DETECTION_FRAMES).into_iter().map(|(_, p)| p).collect();
+    drop(sim);
+    let mut detected = vec![0; targets.len()];
+    for points in &clouds {
+        let found: Vec<Option<&Point>> = targets.iter().map(|&(r, az, el, _)| point_of(points, (r, az, el))).collect();
+        for (i, point) in found.iter().enumerate() {
+            let own =
+                point.is_some_and(|p| found.iter().enumerate().all(|(j, q)| j == i || !q.is_some_and(|q| q == p)));
+            detected[i] += usize::from(own);
+        }
+    }
+    eprintln!("{test}: detected in {detected:?} of {DETECTION_FRAMES} frames");
+    (detected, clouds)
+}
+
+/// At least 95 % of the frames.
+fn most_frames(frames: usize) -> bool {
+    frames * 100 >= 95 * DETECTION_FRAMES
+}
+
+#[test]
+fn two_equal_targets_0_3_and_0_9_m_apart_in_range_are_both_points() {
+    // 0 dBsm at 3.5 m, 10 deg azimuth: 43 dB above the noise; each in the other's range profile.
+    for (test, separation) in [("pair03", 0.3), ("pair09", 0.9)] {
+        let targets = [(3.5, 10.0, 0.0, 0.0), (3.5 + separation, 10.0, 0.0, 0.0)];
+        let (detected, _) = detected_frames(test, &targets);
+        assert!(
+            detected.iter().all(|&d| most_frames(d)),
+            "{separation} m apart: detected in {detected:?} of {DETECTION_FRAMES}"
+        );
+    }
+}
+
+#[test]
+fn two_equal_targets_16_deg_apart_in_azimuth_are_both_points() {
+    let targets = [(4.0, -8.0, 0.0, 0.0), (4.0, 8.0, 0.0, 0.0)];
+    let (detected, _) = detected_frames("pair16deg", &targets);
+    assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
+}
+
+#[test]
+fn targets_at_1_15_and_1_5_m_are_points_without_a_background_calibration() {
+    // Inside the leakage's range skirt (the default configuration has no calibration file).
+    let targets = [(1.15, -25.0, 0.0, 0.0), (1.5, 25.0, 0.0, 0.0)];
+    let (detected, _) = detected_frames("near", &targets);
+    assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
+}
+
+#[test]
+fn a_weak_target_45_deg_from_a_strong_one_at_the_same_range_is_a_point() {
+    // 0 dBsm 45 deg from 20 dBsm, both at 4 m: 20 dB apart, where the array pattern is -46 dB.
+    let targets = [(4.0, -20.0, 0.0, 20.0), (4.0, 25.0, 0.0, 0.0)];
+    let (detected, _) = detected_frames("weak45", &targets);
+    assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
+}
+
+#[test]
+fn targets_beyond_the_grid_are_flagged_at_its_edge() {
+    // 70 deg azimuth (the grid ends at 60) at 3 m, and 10.0 m (the last range cell is 9.88 m).
+    let targets = [(3.0, 70.0, 0.0, 10.0), (10.0, 0.0, 0.0, 10.0)];
+    let (_, clouds) = detected_frames("edges", &targets);
+    for points in &clouds {
+        // At the 60 deg edge, and (the grating lobe of the half-wavelength virtual array, 0.2 in
+        // sine from 70 deg's mirror) possibly at the -60 deg one: both flagged, at the limit.
+        let outside = points.iter().filter(|p| p.azimuth_deg.abs() > 50.0).collect::<Vec<_>>();
+        assert!(outside.iter().any(|p| p.azimuth_deg == 60.0), "the 70 deg target shows at the edge: {points:?}");
+        for p in outside {
+            assert_eq!(p.flags & POINT_FLAG_AZIMUTH_EDGE, POINT_FLAG_AZIMUTH_EDGE, "{p:?}");
+            assert_eq!(p.azimuth_deg.abs(), 60.0, "not interpolated past the edge: {p:?}");
+        }
+        let far = points.iter().filter(|p| p.range_m > 9.5).collect::<Vec<_>>();
+        assert!(!far.is_empty(), "the 10 m target shows at the last range cell: {points:?}");
+        for p in far {
+            assert_eq!(p.flags & POINT_FLAG_RANGE_EDGE, POINT_FLAG_RANGE_EDGE, "{p:?}");
+        }
+        // Every other point is unflagged and not at an edge.
+        for p in points.iter().filter(|p| p.azimuth_deg.abs() <= 50.0 && p.range_m <= 9.5) {
+            assert_eq!(p.flags, 0, "{p:?}");
+        }
+    }
+}
+
+/// Frames of the default room over which the false points are counted.
+const ROOM_FRAMES: usize = 20;
+
+/// A point is false when it is farther than this from every surface of the scene, m (two
+/// range cells), and off every point-like truth (below) by more than [`TRUTH_RANGE_M`] in range
+/// or [`TRUTH_DIRECTION_COSINE`] in u_x = cos(el) sin(az) or u_z = sin(el), the coordinates the
+/// array measures: 0.09 is 5 deg of azimuth (the two-way beam is 9.2 deg wide), 0.17 10 deg of
+/// elevation (three virtual rows: a beam some 40 deg wide).
+const TRUTH_TOLERANCE_M: f64 = 0.25;
+const TRUTH_RANGE_M: f64 = 0.25;
+const TRUTH_DIRECTION_COSINE: (f64, f64) = (0.09, 0.17);
+
+/// Where the default grid ends, deg: a point flagged at an edge stands for a truth beyond it.
+const GRID_AZIMUTH_DEG: f64 = 60.0;
+const GRID_ELEVATION_DEG: f64 = 30.0;
+
+/// A point-like truth: range, m, and direction cosines u_x, u_z.
+type Truth = (f64, f64, f64);
+
+fn truth_of(v: &Vector3<f64>) -> Truth {
+    let range = v.norm();
+    (range, v.x / range, v.z / range)
+}
+
+/// The point-like truths of `scene`: its point scatterers and, with `multipath`, hwsim's
+/// first-order target-surface paths (`hwsim/src/propagation.rs`): the image C' of a scatterer C
+/// across a surface, seen at C' itself, and the mixed paths Tx -> W -> C -> Rx, whose legs point
+/// to C and to C', at the mean range (R + R') / 2 and direction cosines between the two.
+fn point_truths(scene: &Scene, multipath: bool) -> Vec<Truth> {
+    let objects: Vec<Vector3<f64>> = scene.points.iter().map(|t| Vector3::from(t.position_m)).collect();
+    let mut truths: Vec<Truth> = objects.iter().map(truth_of).collect();
+    if multipath {
+        for s in scene.surfaces() {
+            for c in &objects {
+                let image = c - s.normal * (2.0 * s.height(c));
+                let (direct, mirrored) = (truth_of(c), truth_of(&image));
+                truths.push(mirrored);
+                for step in 0..=10 {
+                    let t = step as f64 / 10.0;
+                    let between = |a: f64, b: f64| a * (1.0 - t) + b * t;
+                    truths.push((
+                        0.5 * (direct.0 + mirrored.0),
+                        between(direct.1, mirrored.1),
+                        between(direct.2, mirrored.2),
+                    ));
+                }
+            }
+        }
+    }
+    truths
+}
+
+/// Whether `p` lies within the tolerances of a surface of `scene` or of one of `truths`. A truth
+/// beyond the grid's edge shows at the edge with its u_x (elevation) or u_z (azimuth) kept:
+/// it is compared there.
+fn explained(scene: &Scene, truths: &[Truth], p: &Point) -> bool {
+    let position = Vector3::new(p.x_m as f64, p.y_m as f64, p.z_m as f64);
+    let on_surface = scene.surfaces().into_iter().any(|s| {
+        let h = s.height(&position);
+        let d = position - s.normal * h - s.origin;
+        let (mut u, mut v) = (d.dot(&s.axis_u), d.dot(&s.axis_v));
+        if let Some([a, b]) = s.half_extent_m {
+            (u, v) = (u.clamp(-a, a), v.clamp(-b, b));
+        }
+        (s.origin + s.axis_u * u + s.axis_v * v - position).norm() <= TRUTH_TOLERANCE_M
+    });
+    let (range, ux, uz) = truth_of(&position);
+    on_surface
+        || truths.iter().any(|&(truth_range, truth_ux, truth_uz)| {
+            let max_uz = GRID_ELEVATION_DEG.to_radians().sin();
+            let uz_at_edge = truth_uz.clamp(-max_uz, max_uz);
+            let max_ux = (1.0 - uz_at_edge * uz_at_edge).sqrt() * GRID_AZIMUTH_DEG.to_radians().sin();
+            (range - truth_range).abs() <= TRUTH_RANGE_M
+                && (ux - truth_ux.clamp(-max_ux, max_ux)).abs() <= TRUTH_DIRECTION_COSINE.0
+                && (uz - uz_at_edge).abs() <= TRUTH_DIRECTION_COSINE.1
+        })
+}
+
+#[test]
+fn the_default_room_has_at_most_0_2_false_points_per_frame() {
+    let config = test_config("room");
+    let scene = Scene::default_room();
+    let sim = start_sim_daemon(config.clone(), scene.clone(), RunLimits::default());
+    let clouds = receive_points(&config.publish.service_prefix, ROOM_FRAMES);
+    drop(sim);
+    let (with_multipath, scatterers_only) = (point_truths(&scene, true), point_truths(&scene, false));
+    let (mut points, mut false_points, mut off_surfaces) = (0, 0, 0);
+    for (h, cloud) in &clouds {
+        for p in cloud {
+            let (truth, scatterer) = (explained(&scene, &with_multipath, p), explained(&scene, &scatterers_only, p));
+            false_points += usize::from(!truth);
+            off_surfaces += usize::from(!scatterer);
+            if !truth {
+                eprintln!(
+                    "frame {}: false point at {:.2} m, azimuth {:.1}, elevation {:.1} deg, flags {}, intensity {:.0}",
+                    h.sequence, p.range_m, p.azimuth_deg, p.elevation_deg, p.flags, p.intensity
+                );
+            }
+        }
+        points += cloud.len();
+    }
+    let per_frame = |n: usize| n as f64 / ROOM_FRAMES as f64;
+    eprintln!(
+        "default room: {:.2} points per frame; false {:.2} per frame ({:.2} with the multipath counted false)",
+        per_frame(points),
+        per_frame(false_points),
+        per_frame(off_surfaces)
+    );
+    assert!(per_frame(false_points) <= 0.2, "{:.2} false points per frame", per_frame(false_points));
 }

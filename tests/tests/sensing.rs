@@ -160,3 +160,23 @@ fn adc_clipping_sets_header_bit_2() {
     }
     assert!(sim.daemon.stats().snapshot().driver.clipped_frames >= 3);
 }
+
+#[test]
+fn the_noise_floor_is_the_noise_and_not_the_leakage() {
+    // Only noise and the Tx->Rx leakage (no background calibration): the true noise is the mean
+    // cell power beyond 3 m, where the leakage's range skirt is 90 dB and more down.
+    let config = test_config("noisefloor");
+    let sim = start_sim_daemon(config.clone(), Scene::empty(), RunLimits::default());
+    let frames = FrameSubscriber::open(&config.publish.service_prefix).receive(8, RECEIVE_TIMEOUT);
+    drop(sim);
+    for f in &frames {
+        let (n_r, angles) = (f.header.dims[0] as usize, (f.header.dims[1] * f.header.dims[2]) as usize);
+        let first = (0..n_r).find(|&r| f.header.range_m(r) >= 3.0).unwrap();
+        let far = &f.cells[first * angles..n_r * angles];
+        let noise_power = far.iter().map(|&c| (c as f64).powi(2)).sum::<f64>() / far.len() as f64;
+        let estimate = noise_power_from_median(f.header.noise_floor as f64);
+        let error_db = 10.0 * (estimate / noise_power).log10();
+        eprintln!("frame {}: noise floor {error_db:+.2} dB from the noise", f.header.sequence);
+        assert!(error_db.abs() <= 0.3, "frame {}: noise floor {error_db:+.2} dB from the noise", f.header.sequence);
+    }
+}

@@ -75,6 +75,15 @@ impl VirtualArray {
     pub fn positions_m(&self) -> &[[f64; 3]] {
         &self.positions_m
     }
+
+    /// How many Tx/Rx pairs fall on each virtual element (the beamformer adds them all).
+    pub fn pairs_per_element(&self) -> Vec<usize> {
+        let mut counts = vec![0; self.len()];
+        for &element in &self.pair_element {
+            counts[element] += 1;
+        }
+        counts
+    }
 }
 
 /// Per-frame summary of the beamformed cells.
@@ -84,8 +93,18 @@ pub struct FrameStatistics {
     pub noise_floor: f32,
 }
 
-/// At most this many cells enter the median of the noise floor (an even subsample).
+/// At most this many cells enter the median of the noise floor (a regular subsample).
 const NOISE_FLOOR_SAMPLES: usize = 1 << 16;
+
+/// The first range cell whose cells enter the noise floor: the far half of the range axis. The
+/// Tx->Rx leakage lies at zero range, far above the noise (70 dB and more without a background
+/// calibration), and its range sidelobes fall with distance (18 dB per octave for Hann): in the
+/// near half of the default 0-10 m axis they fill the first 1.5-2 m and held the median of all
+/// cells 0.7-1.4 dB above the noise. Halfway out (5 m by default, 41 resolution cells) the
+/// Hann skirt of a 100 dB leakage is below the noise.
+pub fn noise_floor_first_range_cell(grid: &Grid) -> usize {
+    grid.n_range / 2
+}
 
 /// Coordinates closer than this are one row, one column, or mirror images.
 const GRID_TOLERANCE_M: f64 = 1e-7;
@@ -99,6 +118,8 @@ pub struct Beamformer {
     n_range: usize,
     n_virtual: usize,
     steering: Steering,
+    /// The noise floor's subsample: every `noise_stride`-th cell from `noise_first_cell` on.
+    noise_first_cell: usize,
     noise_stride: usize,
     noise_scratch: Vec<f32>,
 }
@@ -432,15 +453,17 @@ impl Beamformer {
             Some(factored) => Steering::Factored(Box::new(factored)),
             None => Self::full_steering(grid, virtual_array, k),
         };
-        let cells = angles * grid.n_range;
-        let noise_stride = cells.div_ceil(NOISE_FLOOR_SAMPLES).max(1);
+        let noise_first_cell = noise_floor_first_range_cell(grid) * angles;
+        let noise_cells = angles * grid.n_range - noise_first_cell;
+        let noise_stride = noise_cells.div_ceil(NOISE_FLOOR_SAMPLES).max(1);
         Beamformer {
             angles,
             n_range: grid.n_range,
             n_virtual: virtual_array.len(),
             steering,
+            noise_first_cell,
             noise_stride,
-            noise_scratch: Vec::with_capacity(cells.div_ceil(noise_stride)),
+            noise_scratch: Vec::with_capacity(noise_cells.div_ceil(noise_stride)),
         }
     }
 
@@ -528,10 +551,13 @@ impl Beamformer {
         FrameStatistics { peak, noise_floor: self.noise_floor(out) }
     }
 
-    /// Median of an even subsample of the cells: robust to the few cells that hold targets.
+    /// Median of a regular subsample of the cells of the far half of the range axis
+    /// ([`noise_floor_first_range_cell`]): robust to the few cells that hold targets. Of n
+    /// values, the median is the one of 0-based rank n / 2 (rounded down) in ascending order:
+    /// for an even n the upper of the two middle values.
     fn noise_floor(&mut self, out: &[MaybeUninit<f32>]) -> f32 {
         self.noise_scratch.clear();
-        self.noise_scratch.extend(out.iter().step_by(self.noise_stride).map(|c| {
+        self.noise_scratch.extend(out[self.noise_first_cell..].iter().step_by(self.noise_stride).map(|c| {
             // SAFETY: `form` wrote every element of `out` before calling this.
             unsafe { c.assume_init() }
         }));

@@ -6,5 +6,6 @@ pub mod beamformer;
 pub mod cir;
 pub mod grid;
 pub mod link_budget;
+pub mod point_spread;
 pub mod tx;
 pub mod window;

@@ -33,6 +33,7 @@ use rascene_proto::{Complex32, ConfigError};
 use serde::{Deserialize, Serialize};
 
 use crate::dsp::grid::Grid;
+use crate::dsp::point_spread::PointSpread;
 use crate::publisher::{PublishError, SamplePublisher};
 use points::{PointDetector, PointsConfig};
 use voxel_grid::{VoxelGridConfig, VoxelResampler};
@@ -90,8 +91,9 @@ pub struct OutputTables {
 }
 
 impl OutputTables {
-    /// The tables of the enabled outputs of frames `frame_period_ns` apart (board clock).
-    pub fn new(config: &OutputsConfig, grid: &Grid, frame_period_ns: u64) -> Self {
+    /// The tables of the enabled outputs of frames `frame_period_ns` apart (board clock), whose
+    /// point spread is `point_spread` (for the point detector).
+    pub fn new(config: &OutputsConfig, grid: &Grid, frame_period_ns: u64, point_spread: PointSpread) -> Self {
         let voxel_grid = config
             .voxel_grid
             .enabled
@@ -102,7 +104,7 @@ impl OutputTables {
                 min_range_m: config.points.min_range_m as f32,
                 ..PointsHeader::default()
             };
-            (PointDetector::new(&config.points, grid), template)
+            (PointDetector::new(&config.points, grid, point_spread), template)
         });
         // The window carries what the network consumes, the voxel grids, when they are made.
         let window = config.window.enabled.then(|| {
