@@ -184,7 +184,7 @@ fn two_points_at_4m_are_exactly_two_detections_at_their_positions() {
     for (h, points) in receive_points(&config.publish.service_prefix, 4) {
         assert_eq!((h.magic, h.version), (POINTS_MAGIC, POINTS_VERSION));
         assert_eq!(h.flags & (FLAG_SIMULATED | FLAG_POSE_VALID), FLAG_SIMULATED | FLAG_POSE_VALID);
-        assert_eq!((h.threshold_db, h.min_range_m), (15.0, 1.0));
+        assert_eq!((h.threshold_db, h.min_range_m), (18.0, 1.0));
         assert_eq!(
             (h.number_of_elements as usize, h.detections),
             (points.len(), 2),

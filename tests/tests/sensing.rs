@@ -161,14 +161,19 @@ fn adc_clipping_sets_header_bit_2() {
     assert!(sim.daemon.stats().snapshot().driver.clipped_frames >= 3);
 }
 
+/// Frames over which the noise floor's bias is measured.
+const NOISE_FLOOR_FRAMES: usize = 16;
+
 #[test]
 fn the_noise_floor_is_the_noise_and_not_the_leakage() {
     // Only noise and the Tx->Rx leakage (no background calibration): the true noise is the mean
-    // cell power beyond 3 m, where the leakage's range skirt is 90 dB and more down.
+    // cell power beyond 3 m, where the leakage's range skirt is 90 dB and more down. (Over all
+    // cells, as before, the median read 0.7-1.4 dB high.)
     let config = test_config("noisefloor");
     let sim = start_sim_daemon(config.clone(), Scene::empty(), RunLimits::default());
-    let frames = FrameSubscriber::open(&config.publish.service_prefix).receive(8, RECEIVE_TIMEOUT);
+    let frames = FrameSubscriber::open(&config.publish.service_prefix).receive(NOISE_FLOOR_FRAMES, RECEIVE_TIMEOUT);
     drop(sim);
+    let (mut estimated, mut true_noise, mut over_all_cells) = (0.0, 0.0, 0.0);
     for f in &frames {
         let (n_r, angles) = (f.header.dims[0] as usize, (f.header.dims[1] * f.header.dims[2]) as usize);
         let first = (0..n_r).find(|&r| f.header.range_m(r) >= 3.0).unwrap();
@@ -176,7 +181,19 @@ fn the_noise_floor_is_the_noise_and_not_the_leakage() {
         let noise_power = far.iter().map(|&c| (c as f64).powi(2)).sum::<f64>() / far.len() as f64;
         let estimate = noise_power_from_median(f.header.noise_floor as f64);
         let error_db = 10.0 * (estimate / noise_power).log10();
-        eprintln!("frame {}: noise floor {error_db:+.2} dB from the noise", f.header.sequence);
-        assert!(error_db.abs() <= 0.3, "frame {}: noise floor {error_db:+.2} dB from the noise", f.header.sequence);
+        // One frame's field has some 45 degrees of freedom per range ring (the virtual
+        // elements): its estimates scatter by about 0.15 dB.
+        assert!(error_db.abs() <= 0.6, "frame {}: noise floor {error_db:+.2} dB from the noise", f.header.sequence);
+        (estimated, true_noise) = (estimated + estimate, true_noise + noise_power);
+        let mut all = f.cells.clone();
+        let mid = all.len() / 2;
+        over_all_cells += noise_power_from_median(*all.select_nth_unstable_by(mid, f32::total_cmp).1 as f64);
     }
+    let bias_db = 10.0 * (estimated / true_noise).log10();
+    let all_cells_db = 10.0 * (over_all_cells / true_noise).log10();
+    eprintln!(
+        "noise floor {bias_db:+.3} dB from the noise over {NOISE_FLOOR_FRAMES} frames (the median of all cells: \
+         {all_cells_db:+.2} dB)"
+    );
+    assert!(bias_db.abs() <= 0.3, "noise floor {bias_db:+.2} dB from the noise over {NOISE_FLOOR_FRAMES} frames");
 }

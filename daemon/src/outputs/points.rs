@@ -5,17 +5,29 @@
 //!
 //! 1. it is a local maximum of its 26-neighbourhood in (range, elevation, azimuth) (ties go to
 //!    the cell of lower payload index, so a plateau yields one detection at most);
-//! 2. its power (magnitude squared) exceeds the background power of its range ring by
-//!    `threshold_db`. The background is an ordered statistic, the median, of the cells of the
-//!    ring and of its two neighbours in range (a regular subsample of at most [`RING_SAMPLES`]
-//!    cells of each), converted to a mean power by the Rayleigh relation (mean =
-//!    median^2 / ln 2). The reference is the ring, not the cell's own range profile: the
-//!    receiver noise and the Tx->Rx leakage's range skirt are the same in every direction of a
-//!    ring but fall steeply with range (Hann, 18 dB per octave), so training cells along range
-//!    nearer the leakage set the threshold of a target at 1.15 m 20 dB too high; and a second
-//!    target 0.3 m away in the same direction sits in such training cells, while it moves a
-//!    ring's median by a few of its thousands of cells. Targets fill a ring's cells only where
-//!    a surface does (half a ring or more); there the threshold rises and nothing false comes of it.
+//! 2. its power (magnitude squared) exceeds by `threshold_db` the lower of two backgrounds,
+//!    each an ordered statistic robust to what fails the other:
+//!    - the ring background: the median magnitude of the cells of its range ring and of the
+//!      two rings beside it (a regular subsample of at most [`RING_SAMPLES`] cells of each),
+//!      as a mean power by the Rayleigh relation (mean = median^2 / ln 2). The receiver noise
+//!      and the Tx->Rx leakage's range skirt (random-phase pairs: it fills a ring evenly) are
+//!      alike in every direction of a ring but fall steeply with range (Hann, 18 dB per
+//!      octave), and a target takes a few of a ring's thousands of cells: this reference holds
+//!      a target at 1.15 m inside the skirt, and each of two targets 0.3-0.9 m apart in one
+//!      direction, where training cells along range (the cell-averaging CFAR before) held
+//!      the skirt nearer in or the other target;
+//!    - the range reference: the ordered statistic of rank 3/4 ([`RANGE_RANK`]) of the powers
+//!      of `training_cells` cells on each side beyond `guard_cells` along the cell's own
+//!      direction (one-sided where the range axis ends), over its expectation for exponential
+//!      noise. A strong target's angular sidelobes fill its ring (and lift its median) but
+//!      not the range profile of another direction: this reference holds a weak target 45 deg
+//!      from a strong one at the same range. On the leakage skirt its rank lies among the
+//!      nearer, higher cells, above the ring's background, which then rules.
+//!
+//!    Noise alone: 0 points in 20 frames of independent Rayleigh cells (12 M cells) and in 20
+//!    simulated frames of an empty scene. The default 18 dB sets the range reference's false
+//!    alarm probability (rank 12 of 16 exponential cells) to 5e-10 per cell; at 15 dB it is
+//!    3e-7, and the 12 M noise cells gave 4 points.
 //! 3. it is not the sidelobe of stronger detections q: its magnitude exceeds
 //!    `sidelobe_margin_db` times the sum of what their point spreads put at its cell at most
 //!    ([`PointSpread::sidelobe_ratio`]: the range window's response at their range offset times
@@ -76,7 +88,7 @@ impl Default for PointsConfig {
             enabled: true,
             guard_cells: 2,
             training_cells: 8,
-            threshold_db: 15.0,
+            threshold_db: 18.0,
             max_points: 256,
             min_range_m: 1.0,
             sidelobe_margin_db: 6.0,
@@ -477,7 +489,7 @@ mod tests {
     fn each_blob_above_the_threshold_is_one_point_at_its_position() {
         let g = grid();
         let mut detector = PointDetector::for_default_board(&PointsConfig::default(), &g);
-        // Peaks about 30 and 40 dB above the background power, and one 6 dB above (not detected).
+        // Peaks about 28 and 38 dB above the background's mean power, and one 4 dB (not detected).
         let blobs = [(30.3, 30.0, 40.0, 30.0), (50.0, 35.2, 80.7, 100.0), (60.0, 20.0, 20.0, 1.0)];
         let cells = frame_with_blobs(&g, &blobs);
         let points = detector.detect(&cells).to_vec();
@@ -524,11 +536,11 @@ mod tests {
         // Single cells over a background of 1: 60 dB above it at bin 40, boresight (azimuth cell
         // 60), elevation 0 (cell 30). Along range, 3 bins on: -30 dB (Hann's first sidelobe is
         // -31 dB there); 4 bins before: -14 dB. Across azimuth at the same range, 45 deg off:
-        // -20 dB (the pattern is -46 dB there) and -40 dB (below the pattern's floor plus the
+        // -20 dB (the pattern is -46 dB there) and -35 dB (below the pattern's floor plus the
         // margin, -34 dB).
         let mut cells = vec![1.0f32; g.cells()];
         let at = |r: usize, a: usize| (r * g.n_elevation + 30) * g.n_azimuth + a;
-        for (r, a, value) in [(40, 60, 1000.0), (43, 60, 31.6), (36, 60, 200.0), (40, 105, 100.0), (40, 15, 10.0)] {
+        for (r, a, value) in [(40, 60, 1000.0), (43, 60, 31.6), (36, 60, 200.0), (40, 105, 100.0), (40, 15, 17.8)] {
             cells[at(r, a)] = value;
         }
         let mut detector = PointDetector::for_default_board(&PointsConfig::default(), &g);
@@ -541,8 +553,9 @@ mod tests {
             assert!((range - want_range).abs() < 0.01 && (azimuth - want_azimuth).abs() < 0.1, "{found:?}");
         }
         assert_eq!(detector.detections(), 3);
-        // Without a margin or floor, the bare pattern and window: the -40 dB one 45 deg off
-        // (pattern -46 dB) and the -30 dB one 3 bins on (window -31 dB) stay too.
+        // Without a margin or floor, the bare pattern and window: the -35 dB one 45 deg off
+        // (pattern -46 dB, -40 dB with the half-cell envelope) and the -30 dB one 3 bins on
+        // (window -31 dB) stay too.
         let config = PointsConfig { sidelobe_margin_db: 0.0, sidelobe_floor_db: -120.0, ..Default::default() };
         assert_eq!(PointDetector::for_default_board(&config, &g).detect(&cells).len(), 5);
     }
@@ -626,6 +639,31 @@ mod tests {
         assert_eq!(points.len(), 1, "{points:?}");
         // The parabolic refinement puts it at the plateau's centre, half a cell on in range and azimuth.
         assert_eq!((points[0].range_m, points[0].azimuth_deg), ((40.5 * g.range_step_m) as f32, 0.5));
+    }
+
+    /// Frames of independent Rayleigh noise the false-alarm test runs (12 M cells).
+    const NOISE_FRAMES: usize = 20;
+
+    #[test]
+    fn frames_of_rayleigh_noise_have_no_points() {
+        // Independent cells: more independent chances than a beamformed frame, whose angular
+        // field has some 45 degrees of freedom per ring.
+        let g = grid();
+        let mut detector = PointDetector::for_default_board(&PointsConfig::default(), &g);
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut cells = vec![0.0f32; g.cells()];
+        let mut points = 0;
+        for _ in 0..NOISE_FRAMES {
+            for c in cells.iter_mut() {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                let u = ((state >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
+                *c = (-2.0 * u.ln()).sqrt() as f32;
+            }
+            points += detector.detect(&cells).len();
+        }
+        assert_eq!(points, 0, "{points} points in {NOISE_FRAMES} frames of noise");
     }
 
     #[test]
