@@ -76,7 +76,8 @@ crate::described_struct! {
         pub number_of_elements: u32,
         /// Detections of the frame before the `max_points` limit kept the strongest.
         pub detections: u32,
-        /// CFAR threshold above the local noise power, dB.
+        /// CFAR threshold above the background power (the lower of the range ring's and the range
+        /// reference's, `proto/MESSAGES.md`), dB.
         pub threshold_db: f32,
         /// Cells nearer than this are not searched (the Tx->Rx leakage zone), m.
         pub min_range_m: f32,

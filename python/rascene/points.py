@@ -71,7 +71,8 @@ class PointsHeader(ctypes.Structure):
         ("number_of_elements", ctypes.c_uint32),
         # Detections before `max_points` kept the strongest.
         ("detections", ctypes.c_uint32),
-        # CFAR threshold above the local noise power, dB.
+        # CFAR threshold above the background power (the lower of the range ring's and the
+        # range reference's, proto/MESSAGES.md), dB.
         ("threshold_db", ctypes.c_float),
         # Cells nearer than this are not searched (the Tx->Rx leakage zone), m.
         ("min_range_m", ctypes.c_float),
