@@ -19,9 +19,13 @@ use rascene_proto::radio_frame::{
     service_name, RadioFrameHeader, FLAG_POSE_VALID, FLAG_SIMULATED, RADIO_FRAME_SERVICE,
 };
 use rascene_proto::voxel_grid::{VoxelGridHeader, MAGIC, VERSION, VOXEL_GRID_SERVICE};
+use rascene_tests::processes::ScratchDir;
 use rascene_tests::{at, point_scene, start_sim_daemon, test_config};
+use rascened::calibration::{self, CalibrationStep};
+use rascened::config::DaemonConfig;
 use rascened::daemon::RunLimits;
 use rascened::outputs::voxel_grid::VoxelResampler;
+use rascened::sim::open_sim_board;
 
 const RECEIVE_TIMEOUT: Duration = Duration::from_secs(60);
 
@@ -266,7 +270,12 @@ fn point_of(points: &[Point], target: (f64, f64, f64)) -> Option<&Point> {
 /// dBsm) for [`DETECTION_FRAMES`] frames; per target, the frames in which a point of its own
 /// (no other target's) lies within [`POINT_TOLERANCE`]. Also returns the point clouds.
 fn detected_frames(test: &str, targets: &[(f64, f64, f64, f64)]) -> (Vec<usize>, Vec<Vec<Point>>) {
-    let config = test_config(test);
+    detected_frames_with(test_config(test), targets)
+}
+
+/// [`detected_frames`] with `config`.
+fn detected_frames_with(config: DaemonConfig, targets: &[(f64, f64, f64, f64)]) -> (Vec<usize>, Vec<Vec<Point>>) {
+    let test = config.publish.service_prefix.clone();
     let scene = point_scene(&targets.iter().map(|&(r, az, el, rcs)| (at(r, az, el), rcs)).collect::<Vec<_>>());
     let sim = start_sim_daemon(config.clone(), scene, RunLimits::default());
     let clouds: Vec<Vec<Point>> =
@@ -285,6 +294,16 @@ fn detected_frames(test: &str, targets: &[(f64, f64, f64, f64)]) -> (Vec<usize>,
     (detected, clouds)
 }
 
+/// Points of `clouds` that are no target's (off every target by more than [`POINT_TOLERANCE`]).
+fn stray_points(clouds: &[Vec<Point>], targets: &[(f64, f64, f64, f64)]) -> usize {
+    let is_target =
+        |p: &Point| targets.iter().any(|&(r, az, el, _)| point_of(std::slice::from_ref(p), (r, az, el)).is_some());
+    clouds.iter().flatten().filter(|p| !is_target(p)).count()
+}
+
+/// Stray points allowed in [`DETECTION_FRAMES`] frames: 0.05 per frame.
+const MAX_STRAY_POINTS: usize = 1;
+
 /// At least 95 % of the frames.
 fn most_frames(frames: usize) -> bool {
     frames * 100 >= 95 * DETECTION_FRAMES
@@ -295,7 +314,8 @@ fn two_equal_targets_0_3_and_0_9_m_apart_in_range_are_both_points() {
     // 0 dBsm at 3.5 m, 10 deg azimuth: 43 dB above the noise; each in the other's range profile.
     for (test, separation) in [("pair03", 0.3), ("pair09", 0.9)] {
         let targets = [(3.5, 10.0, 0.0, 0.0), (3.5 + separation, 10.0, 0.0, 0.0)];
-        let (detected, _) = detected_frames(test, &targets);
+        let (detected, clouds) = detected_frames(test, &targets);
+        assert!(stray_points(&clouds, &targets) <= MAX_STRAY_POINTS, "{clouds:?}");
         assert!(
             detected.iter().all(|&d| most_frames(d)),
             "{separation} m apart: detected in {detected:?} of {DETECTION_FRAMES}"
@@ -306,7 +326,8 @@ fn two_equal_targets_0_3_and_0_9_m_apart_in_range_are_both_points() {
 #[test]
 fn two_equal_targets_16_deg_apart_in_azimuth_are_both_points() {
     let targets = [(4.0, -8.0, 0.0, 0.0), (4.0, 8.0, 0.0, 0.0)];
-    let (detected, _) = detected_frames("pair16deg", &targets);
+    let (detected, clouds) = detected_frames("pair16deg", &targets);
+    assert!(stray_points(&clouds, &targets) <= MAX_STRAY_POINTS, "{clouds:?}");
     assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
 }
 
@@ -314,7 +335,26 @@ fn two_equal_targets_16_deg_apart_in_azimuth_are_both_points() {
 fn targets_at_1_15_and_1_5_m_are_points_without_a_background_calibration() {
     // Inside the leakage's range skirt (the default configuration has no calibration file).
     let targets = [(1.15, -25.0, 0.0, 0.0), (1.5, 25.0, 0.0, 0.0)];
-    let (detected, _) = detected_frames("near", &targets);
+    let (detected, clouds) = detected_frames("near", &targets);
+    assert!(stray_points(&clouds, &targets) <= MAX_STRAY_POINTS, "{clouds:?}");
+    assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
+}
+
+/// Frames of the empty scene averaged into the background calibration.
+const BACKGROUND_FRAMES: u32 = 10;
+
+#[test]
+fn targets_at_1_15_and_1_5_m_are_points_with_a_background_calibration() {
+    // The leakage measured on the empty scene and subtracted (`rascened calibrate background`).
+    let scratch = ScratchDir::new("points-background");
+    let file = scratch.path().join("background.bin");
+    let mut config = test_config("nearcalibrated");
+    let (setup, _) = open_sim_board(&config, Scene::empty()).expect("simulated board opens");
+    calibration::run(&config, setup, &CalibrationStep::Background, BACKGROUND_FRAMES, None, &file).unwrap();
+    config.sensing.calibration_file = Some(file);
+    let targets = [(1.15, -25.0, 0.0, 0.0), (1.5, 25.0, 0.0, 0.0)];
+    let (detected, clouds) = detected_frames_with(config, &targets);
+    assert!(stray_points(&clouds, &targets) <= MAX_STRAY_POINTS, "{clouds:?}");
     assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
 }
 
@@ -322,7 +362,8 @@ fn targets_at_1_15_and_1_5_m_are_points_without_a_background_calibration() {
 fn a_weak_target_45_deg_from_a_strong_one_at_the_same_range_is_a_point() {
     // 0 dBsm 45 deg from 20 dBsm, both at 4 m: 20 dB apart, where the array pattern is -46 dB.
     let targets = [(4.0, -20.0, 0.0, 20.0), (4.0, 25.0, 0.0, 0.0)];
-    let (detected, _) = detected_frames("weak45", &targets);
+    let (detected, clouds) = detected_frames("weak45", &targets);
+    assert!(stray_points(&clouds, &targets) <= MAX_STRAY_POINTS, "{clouds:?}");
     assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
 }
 
