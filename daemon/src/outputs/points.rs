@@ -44,7 +44,7 @@
 //!
 //! When a frame has more than `max_points` detections the strongest are kept.
 //!
-//! Measured on the simulated board (`tests/tests/points.rs`, default configuration): see
+//! Measured on the simulated board (`tests/tests/outputs.rs`, default configuration): see
 //! `proto/MESSAGES.md`, `<prefix>/points`.
 
 use rascene_proto::error::check_range;
