@@ -34,6 +34,7 @@ use rascene_proto::{Complex32, ConfigError};
 use serde::{Deserialize, Serialize};
 
 use crate::dsp::grid::Grid;
+use crate::dsp::point_spread::PointSpread;
 use crate::publisher::{PublishError, SamplePublisher};
 use points::{PointDetector, PointsConfig};
 use voxel_grid::{VoxelGridConfig, VoxelResampler};
@@ -94,8 +95,9 @@ pub struct OutputTables {
 }
 
 impl OutputTables {
-    /// The tables of the enabled outputs of frames `frame_period_ns` apart (board clock).
-    pub fn new(config: &OutputsConfig, grid: &Grid, frame_period_ns: u64) -> Self {
+    /// The tables of the enabled outputs of frames `frame_period_ns` apart (board clock), whose
+    /// point spread is `point_spread` (for the point detector).
+    pub fn new(config: &OutputsConfig, grid: &Grid, frame_period_ns: u64, point_spread: PointSpread) -> Self {
         let voxel_grid = config
             .voxel_grid
             .enabled
@@ -106,7 +108,7 @@ impl OutputTables {
                 min_range_m: config.points.min_range_m as f32,
                 ..PointsHeader::default()
             };
-            (PointDetector::new(&config.points, grid), template)
+            (PointDetector::new(&config.points, grid, point_spread), template)
         });
         // The window carries what the network consumes, the voxel grids, when they are made.
         let window = config.window.enabled.then(|| {
@@ -406,10 +408,17 @@ impl Outputs {
         if let Some(p) = &mut self.points {
             let mut header = p.template;
             header.stamp_from(frame);
-            p.detector.detect(cells);
-            let points = p.detector.points();
+            // A frame that measured no scene has no detections: its point cloud (still one per
+            // frame, flags as the radio frame's) is empty.
+            let points = if frame.is_measurement() {
+                p.detector.detect(cells);
+                header.detections = p.detector.detections() as u32;
+                p.detector.points()
+            } else {
+                header.detections = 0;
+                &[]
+            };
             header.number_of_elements = points.len() as u32;
-            header.detections = p.detector.detections() as u32;
             let sent = p.publisher.publish_len(points.len(), header, |out, _| {
                 for (slot, point) in out.iter_mut().zip(points) {
                     slot.write(*point);
