@@ -125,7 +125,8 @@ fn publishing_raw_frames_allocates_nothing() {
     let mut config = OutputsConfig::default();
     config.raw.enabled = true;
     let grid = pipeline.grid().clone();
-    let mut tables = OutputTables::new(&config, &grid, 100_000_000);
+    let point_spread = rascened::dsp::point_spread::PointSpread::of_config(&Default::default(), &grid);
+    let mut tables = OutputTables::new(&config, &grid, 100_000_000, point_spread);
     tables.describe_measurement(&numerology, FrameSchedule::OneHot, pipeline.fill_pattern_x(), None, String::new());
     let prefix = format!("rascene-test-{}-alloc-raw", std::process::id());
     let outputs = tables.into_outputs(&prefix).unwrap();

@@ -108,7 +108,7 @@ fn every_published_frame_is_labelled_with_its_own_counter_timestamp_and_pose_und
                 eprintln!("{} frames, {injected} faults, {:?}", frames.len(), sim.daemon.stats().snapshot().driver);
             }
             if frames.len() % FAULT_EVERY_FRAMES == 0 {
-                sim.board.inject(faults[injected % faults.len()].clone());
+                sim.board.inject(faults[injected % faults.len()]);
                 injected += 1;
             }
         }
