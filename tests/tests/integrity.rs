@@ -27,9 +27,9 @@ impl CpuHog {
         let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
         let hogs = (0..cores)
             .map(|_| {
-                // Bounded: it ends by itself even if this test is killed before its drop.
-                Command::new("timeout")
-                    .args(["600", "sh", "-c", "while :; do :; done"])
+                // Bounded: it ends with this process, even one killed before its drop.
+                Command::new("sh")
+                    .args(["-c", "while kill -0 $PPID 2>/dev/null; do :; done"])
                     .stdout(Stdio::null())
                     .spawn()
                     .expect("a CPU hog process")
