@@ -48,7 +48,8 @@ fn small_comm_board(symbols: usize) -> (SimBoard, DmaRegion) {
 fn comm_registers_reset_values_and_mm2s_only_map() {
     let board = SimBoard::new(SimConfig::new(Scene::empty())).unwrap();
     assert_eq!(board.read32(Device::Core, core::VERSION), core::VERSION_VALUE);
-    assert_eq!(board.read32(Device::Core, core::VERSION) & 0xFFFF, 1, "register map 1.1");
+    let minor = board.read32(Device::Core, core::VERSION) & 0xFFFF;
+    assert!(minor >= core::VERSION_MINOR_COMM as u32, "register map 1.{minor} has the communication stream");
     assert_eq!(board.read32(Device::Core, core::COMM_CONTROL), 0);
     assert_eq!(comm_symbols(&board), 0);
     assert_eq!(comm(&board, dma::MM2S_DMACR), 0x0001_0002, "PG021 reset value");
