@@ -34,7 +34,7 @@ fn the_bring_up_script_passes_on_a_healthy_board_and_names_a_broken_chip() {
     let (ok, text) = bringup(&board, "3");
     assert!(ok, "{text}");
     for line in [
-        "PASS bitstream: sensing core \"RSNS\", register map 1.1",
+        "PASS bitstream: sensing core \"RSNS\", register map 1.2",
         "PASS communication stream",
         "PASS Sivers chip: id 0x02731803",
         "PASS board clock",
