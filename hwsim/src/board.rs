@@ -862,8 +862,10 @@ impl BoardState {
         if !self.core.enable {
             return false;
         }
+        // A stuck S2MM (no TLAST) takes no burst: with only MM2S re-armed, an early start would
+        // skip frame after frame at once; it waits for the real period, as on the device.
         let armed = self.mm2s.transfer.is_some()
-            && self.s2mm.transfer.is_some()
+            && self.s2mm.transfer.as_ref().is_some_and(|t| !t.stuck)
             && (self.mm2s.generation, self.s2mm.generation) != self.generations_at_last_start;
         (pacing == Pacing::Fast && armed) || now >= self.clock.wall_at(self.core.next_frame_ticks)
     }

@@ -27,9 +27,11 @@ impl CpuHog {
         let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
         let hogs = (0..cores)
             .map(|_| {
-                // Bounded: it ends with this process, even one killed before its drop.
-                Command::new("sh")
-                    .args(["-c", "while kill -0 $PPID 2>/dev/null; do :; done"])
+                // Niced, as on the device (where the daemon runs SCHED_FIFO): the hogs take
+                // every idle cycle and the caches, not the daemon's share. Bounded: each ends with
+                // this process, even one killed before its drop.
+                Command::new("nice")
+                    .args(["-n", "19", "sh", "-c", "while kill -0 $PPID 2>/dev/null; do :; done"])
                     .stdout(Stdio::null())
                     .spawn()
                     .expect("a CPU hog process")
@@ -98,6 +100,12 @@ fn every_published_frame_is_labelled_with_its_own_counter_timestamp_and_pose_und
     let deadline = Instant::now() + Duration::from_secs(600);
     while frames.len() < FRAMES {
         assert!(Instant::now() < deadline, "{} frames within 600 s", frames.len());
+        assert!(
+            !sim.daemon.finished(),
+            "the daemon stopped after {} frames: {:?}",
+            frames.len(),
+            sim.daemon.stats().snapshot()
+        );
         let received = subscriber.receive_available();
         if received.is_empty() {
             std::thread::sleep(Duration::from_millis(1));
