@@ -142,11 +142,19 @@ pub fn board(config: &DaemonConfig, setup: BoardSetup, frames: u32) -> Result<Re
 
 /// The board clock's rate error against the system clock over `window`, ppm.
 fn clock_ppm(board: &rascene_driver::Board, window: Duration) -> f64 {
+    // The register read's own time is split evenly around it; of a few reads, the quickest (the
+    // one least delayed by a preemption on a loaded machine) pins the board time best.
     let sample = || {
-        let before = Instant::now();
-        let board_ns = board.board_time_ns();
-        // The register read's own time is split evenly around it.
-        (before + before.elapsed() / 2, board_ns)
+        (0..5)
+            .map(|_| {
+                let before = Instant::now();
+                let board_ns = board.board_time_ns();
+                let took = before.elapsed();
+                (took, before + took / 2, board_ns)
+            })
+            .min_by_key(|&(took, _, _)| took)
+            .map(|(_, at, board_ns)| (at, board_ns))
+            .expect("five reads")
     };
     let (t0, b0) = sample();
     std::thread::sleep(window);
