@@ -85,11 +85,19 @@ pub fn board(config: &DaemonConfig, setup: BoardSetup, frames: u32) -> Result<Re
         ),
         Err(e) => r.check("temperature", false, e.to_string()),
     }
-    let ppm = clock_ppm(&board, Duration::from_secs(1));
+    let clock = clock_rate(&board, Duration::from_secs(1), Duration::from_secs(10), MAX_CLOCK_PPM / 4.0);
+    let ClockRate { ppm, uncertainty_ppm, window } = clock;
+    // Passes only when measured well enough to tell; fails when out of the limit by more than
+    // the measurement's own error.
+    let measured = uncertainty_ppm <= MAX_CLOCK_PPM / 2.0;
     r.check(
         "board clock",
-        ppm.abs() <= MAX_CLOCK_PPM,
-        format!("{ppm:+.1} ppm against the system clock (limit {MAX_CLOCK_PPM} ppm)"),
+        measured && ppm.abs() - uncertainty_ppm <= MAX_CLOCK_PPM,
+        format!(
+            "{ppm:+.1} ± {uncertainty_ppm:.1} ppm against the system clock over {:.1} s (limit {MAX_CLOCK_PPM} ppm){}",
+            window.as_secs_f64(),
+            if measured { "" } else { "; the register reads were too slow to measure it" }
+        ),
     );
     match board.check_beam_tables() {
         Ok(words) => r.check(
@@ -140,27 +148,63 @@ pub fn board(config: &DaemonConfig, setup: BoardSetup, frames: u32) -> Result<Re
     Ok(r)
 }
 
-/// The board clock's rate error against the system clock over `window`, ppm.
-fn clock_ppm(board: &rascene_driver::Board, window: Duration) -> f64 {
-    // The register read's own time is split evenly around it; of a few reads, the quickest (the
-    // one least delayed by a preemption on a loaded machine) pins the board time best.
-    let sample = || {
-        (0..5)
+/// The board clock's rate error against the system clock, ppm, and the bound of that figure's
+/// error from the reads' own time.
+struct ClockRate {
+    ppm: f64,
+    uncertainty_ppm: f64,
+    window: Duration,
+}
+
+/// One read of the board time, bracketed by the system clock: the board sampled its clock at
+/// some instant within `[before, before + took]`.
+struct BoardTimeRead {
+    before: Instant,
+    took: Duration,
+    board_ns: u64,
+}
+
+impl BoardTimeRead {
+    /// The quickest of a few reads: the one least delayed by a preemption (on a loaded host, or
+    /// with registers behind a socket, as with `hwsim serve`).
+    fn quickest(board: &rascene_driver::Board) -> BoardTimeRead {
+        (0..20)
             .map(|_| {
                 let before = Instant::now();
                 let board_ns = board.board_time_ns();
-                let took = before.elapsed();
-                (took, before + took / 2, board_ns)
+                BoardTimeRead { before, took: before.elapsed(), board_ns }
             })
-            .min_by_key(|&(took, _, _)| took)
-            .map(|(_, at, board_ns)| (at, board_ns))
-            .expect("five reads")
-    };
-    let (t0, b0) = sample();
+            .min_by_key(|read| read.took)
+            .expect("twenty reads")
+    }
+
+    fn midpoint(&self) -> Instant {
+        self.before + self.took / 2
+    }
+}
+
+/// Measures the board clock against the system clock over at least `window`, longer (up to
+/// `longest`) until the reads' timing bounds the figure to `wanted_uncertainty_ppm`.
+fn clock_rate(
+    board: &rascene_driver::Board,
+    window: Duration,
+    longest: Duration,
+    wanted_uncertainty_ppm: f64,
+) -> ClockRate {
+    let start = BoardTimeRead::quickest(board);
     std::thread::sleep(window);
-    let (t1, b1) = sample();
-    let system_ns = t1.duration_since(t0).as_nanos() as f64;
-    (b1.saturating_sub(b0) as f64 / system_ns - 1.0) * 1e6
+    loop {
+        let end = BoardTimeRead::quickest(board);
+        let span = end.midpoint().duration_since(start.midpoint());
+        let system_ns = span.as_nanos() as f64;
+        let ppm = (end.board_ns.saturating_sub(start.board_ns) as f64 / system_ns - 1.0) * 1e6;
+        // Each sample instant lies within half its read's time of the midpoint.
+        let uncertainty_ppm = (start.took + end.took).as_nanos() as f64 / 2.0 / system_ns * 1e6;
+        if uncertainty_ppm <= wanted_uncertainty_ppm || span >= longest {
+            return ClockRate { ppm, uncertainty_ppm, window: span };
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
 }
 
 /// Runs the daemon for `seconds` and checks what a lab needs of it: the frame rate, no drop, no
@@ -170,7 +214,7 @@ pub fn soak(config: &DaemonConfig, setup: BoardSetup, seconds: u64) -> Result<Re
     let started = Instant::now();
     let first = loop {
         let s = daemon.stats().snapshot();
-        if s.frames_published > 0 || started.elapsed() > Duration::from_secs(10) {
+        if s.last_published.is_some() || started.elapsed() > Duration::from_secs(10) {
             break (Instant::now(), s);
         }
         std::thread::sleep(Duration::from_millis(10));
@@ -183,20 +227,28 @@ pub fn soak(config: &DaemonConfig, setup: BoardSetup, seconds: u64) -> Result<Re
         temperatures.extend(s.temperature_c);
     }
     let last = daemon.stats().snapshot();
-    let elapsed = first.0.elapsed().as_secs_f64();
     daemon.request_stop();
     daemon.join()?;
     let mut r = Report::default();
-    let published = last.frames_published - first.1.frames_published;
-    let rate = published as f64 / elapsed;
     let wanted = config.numerology.frame_rate_hz;
-    r.check(
-        "frame rate",
-        (rate / wanted - 1.0).abs() <= 0.02,
-        format!(
-            "{rate:.2} frames/s over {elapsed:.1} s ({published} frames; configured {wanted} frames/s, within 2 %)"
-        ),
-    );
+    // Counted between two published frames and timed by their board timestamps: a publisher
+    // running late on a loaded host shifts neither end, while a frame that was not published
+    // lowers the rate.
+    let (rate_ok, rate_detail) = match (first.1.last_published, last.last_published) {
+        (Some(from), Some(to)) => match to.frames_per_board_s_since(&from) {
+            Some(rate) => (
+                (rate / wanted - 1.0).abs() <= 0.02,
+                format!(
+                    "{rate:.2} frames/s over {:.1} s of board time ({} frames; configured {wanted} frames/s, within 2 %)",
+                    (to.hw_timestamp_ns - from.hw_timestamp_ns) as f64 * 1e-9,
+                    to.frames_published - from.frames_published
+                ),
+            ),
+            None => (false, "no frame published after the first one".to_string()),
+        },
+        _ => (false, "no frame published within 10 s".to_string()),
+    };
+    r.check("frame rate", rate_ok, rate_detail);
     let dropped = (last.dropped_processing_behind + last.lost_in_sequence)
         - (first.1.dropped_processing_behind + first.1.lost_in_sequence);
     r.check("drops", dropped == 0, format!("{dropped} frames dropped or lost"));

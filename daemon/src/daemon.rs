@@ -785,7 +785,7 @@ fn processing_loop(
         let processing_us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
         let now_ns = crate::stats::unix_time_ns();
         let latency_us = (now_ns.saturating_sub(info.sys_timestamp_ns) / 1000).min(u32::MAX as u64) as u32;
-        stats.record_frame(latency_us, processing_us);
+        stats.record_frame(info.hw_timestamp_ns, latency_us, processing_us);
         published += 1;
         if max_frames.is_some_and(|m| published >= m) {
             info!(published, "frame limit reached");

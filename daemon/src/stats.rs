@@ -49,11 +49,37 @@ struct LatencyRing {
     processing_us: [u32; LATENCY_WINDOW],
     next: usize,
     filled: usize,
+    last_published: Option<PublishMark>,
 }
 
 impl Default for LatencyRing {
     fn default() -> Self {
-        LatencyRing { frame_to_publish_us: [0; LATENCY_WINDOW], processing_us: [0; LATENCY_WINDOW], next: 0, filled: 0 }
+        LatencyRing {
+            frame_to_publish_us: [0; LATENCY_WINDOW],
+            processing_us: [0; LATENCY_WINDOW],
+            next: 0,
+            filled: 0,
+            last_published: None,
+        }
+    }
+}
+
+/// The latest published frame: how many had been published with it, and its frame start in board
+/// time. Two marks give a publish rate in board time, which a loaded host cannot skew: the
+/// publisher may run late, the board's timestamps do not.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PublishMark {
+    pub frames_published: u64,
+    pub hw_timestamp_ns: u64,
+}
+
+impl PublishMark {
+    /// Frames published per board second from `earlier` to `self`; `None` without a board-time
+    /// span between them.
+    pub fn frames_per_board_s_since(&self, earlier: &PublishMark) -> Option<f64> {
+        let span_ns = self.hw_timestamp_ns.checked_sub(earlier.hw_timestamp_ns).filter(|&ns| ns > 0)?;
+        let frames = self.frames_published.checked_sub(earlier.frames_published)?;
+        Some(frames as f64 / (span_ns as f64 * 1e-9))
     }
 }
 
@@ -84,6 +110,8 @@ pub struct StatsSnapshot {
     /// Processing time per frame, µs: median and maximum over the recent window.
     pub processing_p50_us: u32,
     pub processing_max_us: u32,
+    /// The latest published frame (none yet: `None`).
+    pub last_published: Option<PublishMark>,
 }
 
 impl Default for Stats {
@@ -121,9 +149,12 @@ impl Stats {
         self.temperature_c_bits.store(celsius.to_bits(), Relaxed);
     }
 
-    pub fn record_frame(&self, frame_to_publish_us: u32, processing_us: u32) {
-        self.frames_published.fetch_add(1, Relaxed);
+    /// A frame went out: its frame start in board time and its latencies.
+    pub fn record_frame(&self, hw_timestamp_ns: u64, frame_to_publish_us: u32, processing_us: u32) {
         let mut ring = self.latencies.lock().unwrap_or_else(|p| p.into_inner());
+        // Counted under the lock, so the count and the board time of a mark belong together.
+        let frames_published = self.frames_published.fetch_add(1, Relaxed) + 1;
+        ring.last_published = Some(PublishMark { frames_published, hw_timestamp_ns });
         let i = ring.next;
         ring.frame_to_publish_us[i] = frame_to_publish_us;
         ring.processing_us[i] = processing_us;
@@ -136,9 +167,13 @@ impl Stats {
     }
 
     pub fn snapshot(&self) -> StatsSnapshot {
-        let (latency, processing) = {
+        let (latency, processing, last_published) = {
             let ring = self.latencies.lock().unwrap_or_else(|p| p.into_inner());
-            (ring.frame_to_publish_us[..ring.filled].to_vec(), ring.processing_us[..ring.filled].to_vec())
+            (
+                ring.frame_to_publish_us[..ring.filled].to_vec(),
+                ring.processing_us[..ring.filled].to_vec(),
+                ring.last_published,
+            )
         };
         let (latency_p50_us, latency_max_us) = median_and_max(latency);
         let (processing_p50_us, processing_max_us) = median_and_max(processing);
@@ -165,6 +200,7 @@ impl Stats {
             latency_max_us,
             processing_p50_us,
             processing_max_us,
+            last_published,
         }
     }
 }
@@ -221,4 +257,30 @@ impl StatsSnapshot {
 /// CLOCK_REALTIME, ns since the Unix epoch (0 for a clock set before 1970).
 pub fn unix_time_ns() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_publish_rate_is_counted_between_frames_and_timed_in_board_time() {
+        let stats = Stats::default();
+        assert_eq!(stats.snapshot().last_published, None);
+        // 31 frames 100 ms apart in board time, whatever the host's timing: 30 intervals, 3 s.
+        let start_ns = 7_000_000_000;
+        stats.record_frame(start_ns, 0, 0);
+        let first = stats.snapshot().last_published.expect("a frame was published");
+        for i in 1..=30u64 {
+            // Frame 17 was not published: 29 frames over the 3 s, 9.67 frames/s.
+            if i != 17 {
+                stats.record_frame(start_ns + i * 100_000_000, 0, 0);
+            }
+        }
+        let last = stats.snapshot().last_published.expect("frames were published");
+        assert_eq!(last.frames_published - first.frames_published, 29);
+        let rate = last.frames_per_board_s_since(&first).expect("a board-time span");
+        assert!((rate - 29.0 / 3.0).abs() < 1e-9, "{rate}");
+        assert_eq!(first.frames_per_board_s_since(&first), None, "no span, no rate");
+    }
 }
