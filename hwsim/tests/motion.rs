@@ -126,9 +126,11 @@ fn board_simulates_every_frame_at_its_own_pose_and_keeps_its_ground_truth() {
     while seen.len() < 4 {
         rig.board.irq_wait(std::time::Duration::from_secs(10)).expect("a frame interrupt within 10 s");
         let status = rig.core(core::IRQ_STATUS);
-        let frame = rig.core(core::FRAME_COUNT_LO) as u64;
+        // The completed frame's latches: FRAME_COUNT and FRAME_TIMESTAMP follow the latest frame
+        // start, which on a loaded machine may already be the next one.
+        let frame = rig.core(core::DONE_FRAME_COUNT_LO) as u64;
         let timestamp_ns =
-            rig.core(core::FRAME_TIMESTAMP_LO) as u64 | ((rig.core(core::FRAME_TIMESTAMP_HI) as u64) << 32);
+            rig.core(core::DONE_TIMESTAMP_LO) as u64 | ((rig.core(core::DONE_TIMESTAMP_HI) as u64) << 32);
         let rx = rig.read_rx();
         rig.set_core(core::IRQ_STATUS, status);
         rig.set_core(core::ERROR, rig.core(core::ERROR));

@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use nalgebra::Vector3;
-use rascene_hwsim::Scene;
-use rascene_proto::geometry::spherical;
+use rascene_hwsim::{RfParams, Scene};
+use rascene_proto::geometry::{spherical, ELEMENTS_PER_ARRAY};
 use rascene_proto::points::{
     Point, PointsHeader, MAGIC as POINTS_MAGIC, POINTS_SERVICE, POINT_FLAG_AZIMUTH_EDGE, POINT_FLAG_RANGE_EDGE,
     VERSION as POINTS_VERSION,
@@ -24,6 +24,7 @@ use rascene_tests::{at, point_scene, start_sim_daemon, test_config};
 use rascened::calibration::{self, CalibrationStep};
 use rascened::config::DaemonConfig;
 use rascened::daemon::RunLimits;
+use rascened::dsp::link_budget::predicted_peak_snr_db;
 use rascened::outputs::voxel_grid::VoxelResampler;
 use rascened::sim::open_sim_board;
 
@@ -256,12 +257,17 @@ const POINT_TOLERANCE: (f64, f64, f64) = (0.1, 2.0, 4.0);
 /// The point of `points` nearest `target` (range, azimuth deg, elevation deg) within
 /// [`POINT_TOLERANCE`].
 fn point_of(points: &[Point], target: (f64, f64, f64)) -> Option<&Point> {
+    point_within(points, target, POINT_TOLERANCE)
+}
+
+/// [`point_of`] within `tolerance` (range m, azimuth deg, elevation deg).
+fn point_within(points: &[Point], target: (f64, f64, f64), tolerance: (f64, f64, f64)) -> Option<&Point> {
     points
         .iter()
         .filter(|p| {
-            (p.range_m as f64 - target.0).abs() <= POINT_TOLERANCE.0
-                && (p.azimuth_deg as f64 - target.1).abs() <= POINT_TOLERANCE.1
-                && (p.elevation_deg as f64 - target.2).abs() <= POINT_TOLERANCE.2
+            (p.range_m as f64 - target.0).abs() <= tolerance.0
+                && (p.azimuth_deg as f64 - target.1).abs() <= tolerance.1
+                && (p.elevation_deg as f64 - target.2).abs() <= tolerance.2
         })
         .min_by(|a, b| (a.range_m as f64 - target.0).abs().total_cmp(&(b.range_m as f64 - target.0).abs()))
 }
@@ -275,11 +281,16 @@ fn detected_frames(test: &str, targets: &[(f64, f64, f64, f64)]) -> (Vec<usize>,
 
 /// [`detected_frames`] with `config`.
 fn detected_frames_with(config: DaemonConfig, targets: &[(f64, f64, f64, f64)]) -> (Vec<usize>, Vec<Vec<Point>>) {
+    detected_in(config, targets, DETECTION_FRAMES)
+}
+
+/// [`detected_frames_with`] over `frames` frames.
+fn detected_in(config: DaemonConfig, targets: &[(f64, f64, f64, f64)], frames: usize) -> (Vec<usize>, Vec<Vec<Point>>) {
     let test = config.publish.service_prefix.clone();
     let scene = point_scene(&targets.iter().map(|&(r, az, el, rcs)| (at(r, az, el), rcs)).collect::<Vec<_>>());
     let sim = start_sim_daemon(config.clone(), scene, RunLimits::default());
     let clouds: Vec<Vec<Point>> =
-        receive_points(&config.publish.service_prefix, DETECTION_FRAMES).into_iter().map(|(_, p)| p).collect();
+        receive_points(&config.publish.service_prefix, frames).into_iter().map(|(_, p)| p).collect();
     drop(sim);
     let mut detected = vec![0; targets.len()];
     for points in &clouds {
@@ -290,7 +301,7 @@ fn detected_frames_with(config: DaemonConfig, targets: &[(f64, f64, f64, f64)]) 
             detected[i] += usize::from(own);
         }
     }
-    eprintln!("{test}: detected in {detected:?} of {DETECTION_FRAMES} frames");
+    eprintln!("{test}: detected in {detected:?} of {frames} frames");
     (detected, clouds)
 }
 
@@ -332,9 +343,10 @@ fn two_equal_targets_16_deg_apart_in_azimuth_are_both_points() {
 }
 
 #[test]
-fn targets_at_1_15_and_1_5_m_are_points_without_a_background_calibration() {
-    // Inside the leakage's range skirt (the default configuration has no calibration file).
-    let targets = [(1.15, -25.0, 0.0, 0.0), (1.5, 25.0, 0.0, 0.0)];
+fn targets_from_1_0_m_are_points_without_a_background_calibration() {
+    // Inside the leakage's range skirt (the default configuration has no calibration file); 1 m
+    // is `min_range_m`.
+    let targets = [(1.0, 0.0, 0.0, 0.0), (1.15, -25.0, 0.0, 0.0), (1.5, 25.0, 0.0, 0.0)];
     let (detected, clouds) = detected_frames("near", &targets);
     assert!(stray_points(&clouds, &targets) <= MAX_STRAY_POINTS, "{clouds:?}");
     assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
@@ -344,7 +356,7 @@ fn targets_at_1_15_and_1_5_m_are_points_without_a_background_calibration() {
 const BACKGROUND_FRAMES: u32 = 10;
 
 #[test]
-fn targets_at_1_15_and_1_5_m_are_points_with_a_background_calibration() {
+fn targets_from_1_0_m_are_points_with_a_background_calibration() {
     // The leakage measured on the empty scene and subtracted (`rascened calibrate background`).
     let scratch = ScratchDir::new("points-background");
     let file = scratch.path().join("background.bin");
@@ -352,7 +364,7 @@ fn targets_at_1_15_and_1_5_m_are_points_with_a_background_calibration() {
     let (setup, _) = open_sim_board(&config, Scene::empty()).expect("simulated board opens");
     calibration::run(&config, setup, &CalibrationStep::Background, BACKGROUND_FRAMES, None, &file).unwrap();
     config.sensing.calibration_file = Some(file);
-    let targets = [(1.15, -25.0, 0.0, 0.0), (1.5, 25.0, 0.0, 0.0)];
+    let targets = [(1.0, 0.0, 0.0, 0.0), (1.15, -25.0, 0.0, 0.0), (1.5, 25.0, 0.0, 0.0)];
     let (detected, clouds) = detected_frames_with(config, &targets);
     assert!(stray_points(&clouds, &targets) <= MAX_STRAY_POINTS, "{clouds:?}");
     assert!(detected.iter().all(|&d| most_frames(d)), "detected in {detected:?} of {DETECTION_FRAMES}");
@@ -390,6 +402,96 @@ fn targets_beyond_the_grid_are_flagged_at_its_edge() {
         for p in points.iter().filter(|p| p.azimuth_deg.abs() <= 50.0 && p.range_m <= 9.5) {
             assert_eq!(p.flags, 0, "{p:?}");
         }
+    }
+}
+
+/// Frames over which each target's probability of detection is measured.
+const PD_FRAMES: usize = 60;
+
+/// Probability that a cell of mean noise power 1 holding a steady echo of power `snr` (a
+/// Swerling 0 target: hwsim's point targets do not fluctuate) exceeds the power `threshold`:
+/// one minus the mass of the complex Gaussian about the echo inside the threshold's circle
+/// (Marcum's Q function), integrated on a polar grid.
+fn steady_target_detection_probability(snr: f64, threshold: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    const STEPS: usize = 400;
+    let (echo, edge) = (snr.sqrt(), threshold.sqrt());
+    let (dr, dphi) = (edge / STEPS as f64, TAU / STEPS as f64);
+    let mut inside = 0.0;
+    for i in 0..STEPS {
+        let r = (i as f64 + 0.5) * dr;
+        for j in 0..STEPS {
+            let phi = (j as f64 + 0.5) * dphi;
+            inside += (-(r * r + echo * echo - 2.0 * r * echo * phi.cos())).exp() * r;
+        }
+    }
+    1.0 - inside * dr * dphi / PI
+}
+
+#[test]
+fn the_probability_of_detection_follows_the_threshold_for_a_steady_target() {
+    let config = test_config("pd");
+    let rf = RfParams::default();
+    let bin = config.numerology.range_bin_m();
+    // Six targets 18 deg apart in azimuth and 1 m apart in range, each on a cell centre (no
+    // straddle in angle; the prediction holds range's), at radar-equation peak-to-noise ratios
+    // from 4 dB under the 18 dB threshold to 8 dB over it.
+    let levels_db = [14.0, 16.0, 18.0, 20.0, 22.0, 26.0];
+    let targets: Vec<(f64, f64, f64, f64)> = levels_db
+        .iter()
+        .enumerate()
+        .map(|(i, &snr_db)| {
+            let range = ((3.0 + i as f64) / bin).round() * bin;
+            let azimuth = -45.0 + 18.0 * i as f64;
+            let at_0_dbsm = predicted_peak_snr_db(
+                &config.numerology,
+                &rf,
+                config.sensing.window,
+                ELEMENTS_PER_ARRAY * ELEMENTS_PER_ARRAY,
+                0.0,
+                range,
+                azimuth,
+            );
+            (range, azimuth, 0.0, snr_db - at_0_dbsm)
+        })
+        .collect();
+    let (_, clouds) = detected_in(config.clone(), &targets, PD_FRAMES);
+    // Near the threshold the elevation, measured by three virtual rows, scatters by some 4 deg
+    // (its 40 deg beam over the square root of twice the SNR): a detection may lie 10 deg off.
+    let tolerance = (POINT_TOLERANCE.0, POINT_TOLERANCE.1, 10.0);
+    let detected: Vec<usize> = targets
+        .iter()
+        .map(|&(r, az, el, _)| {
+            clouds.iter().filter(|points| point_within(points, (r, az, el), tolerance).is_some()).count()
+        })
+        .collect();
+    let stray = clouds
+        .iter()
+        .flatten()
+        .filter(|p| {
+            targets
+                .iter()
+                .all(|&(r, az, el, _)| point_within(std::slice::from_ref(p), (r, az, el), tolerance).is_none())
+        })
+        .count();
+    assert!(stray <= MAX_STRAY_POINTS, "{stray} points off every target: {clouds:?}");
+    let threshold_db = config.outputs.points.threshold_db;
+    let theory =
+        |snr_db: f64| steady_target_detection_probability(10f64.powf(snr_db / 10.0), 10f64.powf(threshold_db / 10.0));
+    // The radar equation holds the peak to 1.5 dB (tests/tests/fidelity.rs); 60 frames hold a
+    // probability to about 0.06 (one standard deviation at 0.5).
+    const SNR_MARGIN_DB: f64 = 1.5;
+    const PROBABILITY_MARGIN: f64 = 0.1;
+    eprintln!("peak-to-noise  measured Pd  Swerling 0 ({threshold_db} dB threshold)");
+    for (&snr_db, &d) in levels_db.iter().zip(&detected) {
+        let measured = d as f64 / PD_FRAMES as f64;
+        eprintln!("{snr_db:>9.1} dB  {measured:>11.2}  {:>10.3}", theory(snr_db));
+        let (low, high) =
+            (theory(snr_db - SNR_MARGIN_DB) - PROBABILITY_MARGIN, theory(snr_db + SNR_MARGIN_DB) + PROBABILITY_MARGIN);
+        assert!(
+            (low..=high).contains(&measured),
+            "{snr_db} dB: Pd {measured:.2}, expected {low:.2} to {high:.2} (Swerling 0, {SNR_MARGIN_DB} dB margin)"
+        );
     }
 }
 

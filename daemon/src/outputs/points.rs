@@ -1,7 +1,7 @@
 //! `<prefix>/points`: a sparse point cloud per radio frame, by an ordered-statistic CFAR over
 //! each range ring and a sidelobe test against the frame's point spread function.
 //!
-//! A cell at range `min_range_m` or beyond is a detection when
+//! A cell of the range cell that holds `min_range_m` or beyond is a detection when
 //!
 //! 1. it is a local maximum of its 26-neighbourhood in (range, elevation, azimuth) (ties go to
 //!    the cell of lower payload index, so a plateau yields one detection at most);
@@ -72,7 +72,8 @@ pub struct PointsConfig {
     pub threshold_db: f64,
     /// Largest number of points per frame (the strongest are kept).
     pub max_points: u32,
-    /// Cells nearer than this are not searched: the Tx->Rx leakage and its main lobe, m.
+    /// Range cells nearer than the one that holds this range are not searched: the Tx->Rx
+    /// leakage and its main lobe, m.
     pub min_range_m: f64,
     /// A detection at most this much stronger than a stronger detection's point spread puts at
     /// its cell is that detection's sidelobe, dB.
@@ -186,8 +187,10 @@ impl PointDetector {
     /// The detector of `grid`'s frames, whose point spread is `spread` (built with
     /// `config.sidelobe_floor()`).
     pub fn new(config: &PointsConfig, grid: &Grid, spread: PointSpread) -> Self {
+        // The cell that holds `min_range_m` is searched: a target at exactly that range peaks
+        // in it, whichever side of its centre the range falls.
         let first_range =
-            ((config.min_range_m - grid.range_start_m()) / grid.range_step_m - 1e-9).ceil().max(0.0) as usize;
+            ((config.min_range_m - grid.range_start_m()) / grid.range_step_m + 0.5).floor().max(0.0) as usize;
         let ring_stride = grid.angles().div_ceil(RING_SAMPLES).max(1);
         let ring_samples = grid.angles().div_ceil(ring_stride);
         PointDetector {
@@ -528,6 +531,11 @@ mod tests {
         let kept: Vec<f32> = two.detect(&cells).iter().map(|p| p.intensity).collect();
         assert_eq!((kept.len(), two.detections()), (2, 3));
         assert!(kept.iter().all(|&i| i > 25.0), "the two strongest (51, 31) are kept: {kept:?}");
+        // Bin 8 (0.976 m) holds 1 m, the default min_range_m: a target at 1 m peaks there.
+        let at_one_metre = frame_with_blobs(&g, &[(8.0, 30.0, 60.0, 20.0)]);
+        assert_eq!(beyond.detect(&at_one_metre).len(), 1, "the cell holding min_range_m is searched");
+        let nearer = frame_with_blobs(&g, &[(7.0, 30.0, 60.0, 20.0)]);
+        assert_eq!(beyond.detect(&nearer).len(), 0, "bin 7 (0.85 m) ends before min_range_m");
     }
 
     #[test]
