@@ -127,6 +127,9 @@ pub struct RunLimits {
 struct Job {
     buffer: Box<dyn DmaBuffer>,
     info: FrameInfo,
+    /// Frames the acquisition dropped (processing behind) since the previous job: they are in
+    /// the counter gap before this frame, and counted as dropped, not as lost.
+    dropped_before: u64,
     /// The payload burst the frame sent, if not the fill pattern.
     burst: Option<SensingBurst>,
 }
@@ -510,6 +513,7 @@ fn acquisition_loop(
     arm(&mut board, first, &armed_burst)?;
     board.start(rf)?;
     let mut consecutive_faults = 0u32;
+    let mut dropped_before = 0u64;
     let mut rf_was_wanted = rf;
     let mut frames_since_temperature = TEMPERATURE_EVERY_FRAMES;
     while !stop.load(Ordering::SeqCst) {
@@ -552,14 +556,17 @@ fn acquisition_loop(
                     Some(next) => {
                         arm(&mut board, next, &armed_burst)?;
                         board.kick_watchdog();
-                        if jobs.send(Job { buffer: frame.buffer, info: frame.info, burst: sent_burst }).is_err() {
+                        let job = Job { buffer: frame.buffer, info: frame.info, burst: sent_burst, dropped_before };
+                        if jobs.send(job).is_err() {
                             break;
                         }
+                        dropped_before = 0;
                     }
                     None => {
                         // Processing holds every buffer: drop this frame rather than wait, and
                         // do not kick the watchdog (a hung processing thread must end RF).
                         stats.dropped_processing_behind.fetch_add(1, Ordering::Relaxed);
+                        dropped_before += 1;
                         give_back(sent_burst);
                         arm(&mut board, frame.buffer, &armed_burst)?;
                     }
@@ -723,10 +730,11 @@ fn processing_loop(
             }
         }
         let started = Instant::now();
-        let Job { buffer, info, burst } = job;
+        let Job { buffer, info, burst, dropped_before } = job;
         if let Some(last) = last_sequence {
+            // The gap less what the acquisition dropped itself: frames that never reached it.
             let gap = info.frame_counter.saturating_sub(last + 1);
-            stats.lost_in_sequence.fetch_add(gap, Ordering::Relaxed);
+            stats.lost_in_sequence.fetch_add(gap.saturating_sub(dropped_before), Ordering::Relaxed);
         }
         last_sequence = Some(info.frame_counter);
         let mut header = template;

@@ -3,7 +3,7 @@
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use clap::Parser;
 use rascene_proto::status::{DaemonStatus, STATUS_SERVICE};
@@ -365,7 +365,10 @@ async fn supervise(daemon: &Daemon, prefix: &str) {
     let mut status = tokio::time::interval(Duration::from_secs(1));
     status.tick().await;
     let mut poll = tokio::time::interval(Duration::from_millis(20));
-    let mut last = (Instant::now(), 0u64);
+    // The latest published frame at the previous status tick: the rate between two ticks is
+    // counted between published frames and timed in board time, so a publisher or a tick
+    // running late on a loaded host does not skew it, and frames not published lower it.
+    let mut last_mark: Option<rascened::stats::PublishMark> = None;
     let control = daemon.control();
     let status_publisher = match rascened::publisher::SamplePublisher::<u8, DaemonStatus>::create_with_qos(
         prefix,
@@ -387,9 +390,13 @@ async fn supervise(daemon: &Daemon, prefix: &str) {
             _ = interrupt.recv() => { info!("SIGINT: stopping"); break; }
             _ = status.tick() => {
                 let snapshot = daemon.stats().snapshot();
-                let elapsed = last.0.elapsed().as_secs_f64();
-                let rate = (snapshot.frames_published - last.1) as f64 / elapsed;
-                last = (Instant::now(), snapshot.frames_published);
+                let rate = match (last_mark, snapshot.last_published) {
+                    (Some(from), Some(to)) => to.frames_per_board_s_since(&from).unwrap_or(0.0),
+                    _ => 0.0,
+                };
+                if snapshot.last_published.is_some() {
+                    last_mark = snapshot.last_published;
+                }
                 daemon.stats().set_frames_per_s(rate);
                 let line = match daemon.payload_status() {
                     Some((ingest, tx)) => format!("{} | {ingest} | {tx}", snapshot.status_line(rate)),

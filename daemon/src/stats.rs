@@ -13,7 +13,9 @@ pub struct Stats {
     pub frames_published: AtomicU64,
     /// Frames the acquisition dropped because processing still held every Rx buffer.
     pub dropped_processing_behind: AtomicU64,
-    /// Frames missing from the board's sequence (counter gaps).
+    /// Frames missing from the board's sequence (counter gaps) that the acquisition did not drop
+    /// itself: lost to board faults, or frame starts the board skipped. Disjoint from
+    /// `dropped_processing_behind`: the two sum to the frames not published.
     pub lost_in_sequence: AtomicU64,
     pub publish_errors: AtomicU64,
     pub rf_on: AtomicBool,

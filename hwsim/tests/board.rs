@@ -75,8 +75,12 @@ fn pg021_start_completes_a_frame_with_uio_interrupt_semantics() {
     let rig = Rig::fast(Scene::empty());
     rig.program_one_hot();
     rig.write_tx(&fill_pattern_burst(&rig.numerology));
-    // A 1 s period: no unarmed frame start (with its error interrupt) happens during the test.
-    rig.set_core(core::FRAME_PERIOD, 1_228_800_000);
+    // A 3.4 s period, near the longest: no unarmed frame start (with its error interrupt)
+    // happens during the test, even when a loaded machine holds this thread back a second.
+    rig.set_core(core::FRAME_PERIOD, 4_177_920_000);
+    // Nor a watchdog expiry (the reset value is 200 ms, which a loaded machine may pass between
+    // two steps; this test never kicks it).
+    rig.set_core(core::WATCHDOG_TIMEOUT_US, 10_000_000);
     rig.arm();
     assert_eq!(rig.dma(dma::S2MM_DMASR) & (dma::DMASR_HALTED | dma::DMASR_IDLE), 0, "running and busy");
     rig.start(true);
@@ -97,7 +101,15 @@ fn pg021_start_completes_a_frame_with_uio_interrupt_semantics() {
     // The driver's order: clear IRQ_STATUS, then re-enable; the next frame gives count 3.
     rig.set_core(core::IRQ_STATUS, core::IRQ_FRAME_DONE);
     rig.board.irq_enable(true);
-    assert_eq!(rig.board.irq_wait(Duration::from_millis(50)), None, "no frame without DMA armed");
+    let unarmed = rig.board.irq_wait(Duration::from_millis(50));
+    assert_eq!(
+        unarmed,
+        None,
+        "no frame without DMA armed: IRQ_STATUS {:#x}, ERROR {:#x}, FRAME_COUNT {}",
+        rig.core(core::IRQ_STATUS),
+        rig.core(core::ERROR),
+        rig.core(core::FRAME_COUNT_LO)
+    );
     rig.arm();
     assert_eq!(rig.board.irq_wait(Duration::from_secs(10)), Some(3));
     assert_eq!(rig.core(core::FRAME_COUNT_LO), 2);

@@ -153,7 +153,8 @@ fn a_fault_injected_into_the_board_process_costs_the_daemon_exactly_one_frame() 
         assert!(std::time::Instant::now() < deadline, "10 frames after the fault; daemon log:\n{}", daemon.log());
         std::thread::sleep(Duration::from_millis(200));
     };
-    let lost_to_faults = |s: &rascene_proto::status::DaemonStatus| s.lost_in_sequence - s.dropped_processing_behind;
+    // Lost in sequence: never reached the daemon (its own drops, processing behind, are apart).
+    let lost_to_faults = |s: &rascene_proto::status::DaemonStatus| s.lost_in_sequence;
     assert_eq!(lost_to_faults(&before), 0, "no frame lost before the fault: {before:?}");
     assert_eq!(
         lost_to_faults(&after),

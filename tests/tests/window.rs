@@ -126,7 +126,8 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
     }
     // Frames the daemon lost (dropped while processing was behind, or skipped by the board on a
     // loaded machine) move a keyframe to the next frame: the window takes the first frame due.
-    let lost = rascene_tests::receive_status(&prefix, Duration::from_secs(5)).lost_in_sequence;
+    let status = rascene_tests::receive_status(&prefix, Duration::from_secs(5));
+    let lost = status.lost_in_sequence + status.dropped_processing_behind;
     daemon.signal("TERM");
     let exit = daemon.wait_exit(Duration::from_secs(20));
     assert!(exit.success(), "rascened exits with 0 on SIGTERM, got {exit}; its log:\n{}", daemon.log());
