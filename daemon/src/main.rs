@@ -390,10 +390,13 @@ async fn supervise(daemon: &Daemon, prefix: &str) {
             _ = interrupt.recv() => { info!("SIGINT: stopping"); break; }
             _ = status.tick() => {
                 let snapshot = daemon.stats().snapshot();
-                let rate = match (last_mark, snapshot.last_published) {
+                // The first tick counts from the first frame published.
+                let rate = match (last_mark.or(snapshot.first_published), snapshot.last_published) {
                     (Some(from), Some(to)) => to.frames_per_board_s_since(&from).unwrap_or(0.0),
                     _ => 0.0,
                 };
+                let published_since_last_tick =
+                    snapshot.last_published.is_some() && snapshot.last_published != last_mark;
                 if snapshot.last_published.is_some() {
                     last_mark = snapshot.last_published;
                 }
@@ -417,7 +420,7 @@ async fn supervise(daemon: &Daemon, prefix: &str) {
                 // watchdog kicks show it is alive.
                 let paused_alive = snapshot.sensing_paused && snapshot.paused_heartbeats > last_heartbeats;
                 last_heartbeats = snapshot.paused_heartbeats;
-                let healthy = rate > 0.0 || paused_alive;
+                let healthy = published_since_last_tick || paused_alive;
                 let status = sd_notify::NotifyState::Status(&line);
                 if healthy {
                     notify_systemd(&[status, sd_notify::NotifyState::Watchdog]);

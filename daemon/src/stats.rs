@@ -51,6 +51,7 @@ struct LatencyRing {
     processing_us: [u32; LATENCY_WINDOW],
     next: usize,
     filled: usize,
+    first_published: Option<PublishMark>,
     last_published: Option<PublishMark>,
 }
 
@@ -61,6 +62,7 @@ impl Default for LatencyRing {
             processing_us: [0; LATENCY_WINDOW],
             next: 0,
             filled: 0,
+            first_published: None,
             last_published: None,
         }
     }
@@ -112,7 +114,8 @@ pub struct StatsSnapshot {
     /// Processing time per frame, µs: median and maximum over the recent window.
     pub processing_p50_us: u32,
     pub processing_max_us: u32,
-    /// The latest published frame (none yet: `None`).
+    /// The first and the latest published frame (none yet: `None`).
+    pub first_published: Option<PublishMark>,
     pub last_published: Option<PublishMark>,
 }
 
@@ -156,7 +159,9 @@ impl Stats {
         let mut ring = self.latencies.lock().unwrap_or_else(|p| p.into_inner());
         // Counted under the lock, so the count and the board time of a mark belong together.
         let frames_published = self.frames_published.fetch_add(1, Relaxed) + 1;
-        ring.last_published = Some(PublishMark { frames_published, hw_timestamp_ns });
+        let mark = PublishMark { frames_published, hw_timestamp_ns };
+        ring.first_published.get_or_insert(mark);
+        ring.last_published = Some(mark);
         let i = ring.next;
         ring.frame_to_publish_us[i] = frame_to_publish_us;
         ring.processing_us[i] = processing_us;
@@ -169,11 +174,12 @@ impl Stats {
     }
 
     pub fn snapshot(&self) -> StatsSnapshot {
-        let (latency, processing, last_published) = {
+        let (latency, processing, first_published, last_published) = {
             let ring = self.latencies.lock().unwrap_or_else(|p| p.into_inner());
             (
                 ring.frame_to_publish_us[..ring.filled].to_vec(),
                 ring.processing_us[..ring.filled].to_vec(),
+                ring.first_published,
                 ring.last_published,
             )
         };
@@ -202,6 +208,7 @@ impl Stats {
             latency_max_us,
             processing_p50_us,
             processing_max_us,
+            first_published,
             last_published,
         }
     }

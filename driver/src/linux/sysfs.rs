@@ -1,8 +1,8 @@
 //! Reading and writing sysfs attributes, with errors that name the attribute's path.
 
-use std::fs::OpenOptions;
-use std::io::{self, Write};
-use std::path::Path;
+use std::fs::{File, OpenOptions};
+use std::io::{self, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
 
 use super::LinuxBackendError;
 
@@ -42,22 +42,52 @@ fn parse_hex(text: &str) -> Option<u64> {
     u64::from_str_radix(digits, 16).ok()
 }
 
-/// Writes `value` to an existing attribute in one write(2), as `echo value > path` does.
+/// An attribute opened once for writing, for the life of its owner: writes on the frame path
+/// then need no new file descriptor, so a process out of descriptors (EMFILE) still syncs its
+/// buffers.
 ///
-/// The file is opened afresh with O_TRUNC for every write: sysfs hands each write to the
-/// driver's store function whatever the file offset, and a regular file standing in for the
-/// attribute (emulated trees in tests) then holds exactly the last value. Never creates the
-/// file: a missing attribute is a wrong path or an old driver, and must fail.
-pub(crate) fn write_attribute(path: &Path, value: &str) -> io::Result<()> {
-    let mut file = OpenOptions::new().write(true).truncate(true).open(path)?;
-    let written = file.write(value.as_bytes())?;
-    if written != value.len() {
-        return Err(io::Error::new(
-            io::ErrorKind::WriteZero,
-            format!("{} took {written} of the {} bytes of {value:?}", path.display(), value.len()),
-        ));
+/// Each write is one write(2), as `echo value > path` does: sysfs hands it to the driver's
+/// store function whatever the file offset. A regular file on another file system standing in
+/// for the attribute (emulated trees in tests, `hwsim serve`) is rewound and truncated first,
+/// so that it holds exactly the last value. Never creates the file: a missing attribute is a
+/// wrong path or an old driver, and must fail.
+pub(crate) struct AttributeWriter {
+    path: PathBuf,
+    file: File,
+    emulated: bool,
+}
+
+impl AttributeWriter {
+    pub(crate) fn open(path: &Path) -> Result<AttributeWriter, LinuxBackendError> {
+        let file = OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(|source| LinuxBackendError::io("open for writing", path, source))?;
+        let regular = file.metadata().map_err(|source| LinuxBackendError::io("stat", path, source))?.is_file();
+        let on_sysfs = nix::sys::statfs::fstatfs(&file)
+            .map(|fs| fs.filesystem_type() == nix::sys::statfs::SYSFS_MAGIC)
+            .map_err(|errno| LinuxBackendError::io("statfs", path, io::Error::from(errno)))?;
+        Ok(AttributeWriter { path: path.to_path_buf(), file, emulated: regular && !on_sysfs })
     }
-    Ok(())
+
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub(crate) fn write(&mut self, value: &str) -> io::Result<()> {
+        if self.emulated {
+            self.file.set_len(0)?;
+            self.file.seek(SeekFrom::Start(0))?;
+        }
+        let written = self.file.write(value.as_bytes())?;
+        if written != value.len() {
+            return Err(io::Error::new(
+                io::ErrorKind::WriteZero,
+                format!("{} took {written} of the {} bytes of {value:?}", self.path.display(), value.len()),
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

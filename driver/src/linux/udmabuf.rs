@@ -3,12 +3,12 @@
 //! `/sys/class/u-dma-buf/<name>/` (older releases: `/sys/class/udmabuf/<name>/`).
 
 use std::fs::{File, OpenOptions};
-use std::io;
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
 use memmap2::{MmapMut, MmapOptions};
 
-use super::sysfs::{read_decimal, read_hex, write_attribute};
+use super::sysfs::{read_decimal, read_hex, AttributeWriter};
 use super::LinuxBackendError;
 use crate::backend::DmaBuffer;
 
@@ -26,14 +26,37 @@ pub enum DmaDirection {
     FromDevice = 2,
 }
 
-/// The attribute files of one sync; checked to exist at open so that a missing one is a
-/// configuration error at start, not a failed frame.
+/// The attribute files of one sync, opened at open (a missing one is a configuration error at
+/// start, not a failed frame) and kept open (a sync needs no new file descriptor).
 struct SyncAttributes {
-    offset: PathBuf,
-    size: PathBuf,
-    direction: PathBuf,
-    for_cpu: PathBuf,
-    for_device: PathBuf,
+    offset: AttributeWriter,
+    size: AttributeWriter,
+    direction: AttributeWriter,
+    for_cpu: AttributeWriter,
+    for_device: AttributeWriter,
+}
+
+impl SyncAttributes {
+    fn open(class_dir: &Path) -> Result<SyncAttributes, LinuxBackendError> {
+        let open = |name: &str| {
+            let path = class_dir.join(name);
+            if !path.exists() {
+                return Err(LinuxBackendError::io(
+                    "find the cache-sync attribute",
+                    &path,
+                    io::Error::new(io::ErrorKind::NotFound, "u-dma-buf without manual cache sync support"),
+                ));
+            }
+            AttributeWriter::open(&path)
+        };
+        Ok(SyncAttributes {
+            offset: open("sync_offset")?,
+            size: open("sync_size")?,
+            direction: open("sync_direction")?,
+            for_cpu: open("sync_for_cpu")?,
+            for_device: open("sync_for_device")?,
+        })
+    }
 }
 
 /// A mapped u-dma-buf.
@@ -54,7 +77,7 @@ pub struct UdmaBuffer {
     size: usize,
     dma_coherent: bool,
     direction: DmaDirection,
-    sync: SyncAttributes,
+    sync: Option<SyncAttributes>,
     cache_syncs: u64,
     mapping: MmapMut,
 }
@@ -93,24 +116,8 @@ impl UdmaBuffer {
             return Err(LinuxBackendError::EmptyBuffer { name: name.to_string(), class_dir });
         }
         let dma_coherent = read_dma_coherent(&class_dir.join("dma_coherent"))?;
-        let sync = SyncAttributes {
-            offset: class_dir.join("sync_offset"),
-            size: class_dir.join("sync_size"),
-            direction: class_dir.join("sync_direction"),
-            for_cpu: class_dir.join("sync_for_cpu"),
-            for_device: class_dir.join("sync_for_device"),
-        };
-        if !dma_coherent {
-            for attribute in [&sync.offset, &sync.size, &sync.direction, &sync.for_cpu, &sync.for_device] {
-                if !attribute.exists() {
-                    return Err(LinuxBackendError::io(
-                        "find the cache-sync attribute",
-                        attribute,
-                        io::Error::new(io::ErrorKind::NotFound, "u-dma-buf without manual cache sync support"),
-                    ));
-                }
-            }
-        }
+        // Coherent buffers sync nothing: their attributes are neither needed nor opened.
+        let sync = if dma_coherent { None } else { Some(SyncAttributes::open(&class_dir)?) };
 
         let node = dev_root.join(name);
         // Read-write, and deliberately without O_SYNC: see the type's documentation.
@@ -183,24 +190,36 @@ impl UdmaBuffer {
                 format!("{}: sync of [{offset}, {offset} + {len}) outside the {}-byte buffer", self.name, self.size),
             ));
         }
-        if self.dma_coherent || len == 0 {
+        let Some(sync) = self.sync.as_mut().filter(|_| len > 0) else {
             return Ok(());
-        }
-        let trigger = if for_device { &self.sync.for_device } else { &self.sync.for_cpu };
+        };
+        let mut digits = [[0u8; 20]; 3];
+        let [offset_text, size_text, direction_text] = &mut digits;
         let steps = [
-            (&self.sync.offset, offset.to_string()),
-            (&self.sync.size, len.to_string()),
-            (&self.sync.direction, (self.direction as u8).to_string()),
-            (trigger, "1".to_string()),
+            (&mut sync.offset, decimal(offset_text, offset as u64)),
+            (&mut sync.size, decimal(size_text, len as u64)),
+            (&mut sync.direction, decimal(direction_text, self.direction as u64)),
+            (if for_device { &mut sync.for_device } else { &mut sync.for_cpu }, "1"),
         ];
         for (attribute, value) in steps {
-            write_attribute(attribute, &value).map_err(|e| {
-                io::Error::new(e.kind(), format!("{}: writing {value} to {}: {e}", self.name, attribute.display()))
+            attribute.write(value).map_err(|e| {
+                io::Error::new(
+                    e.kind(),
+                    format!("{}: writing {value} to {}: {e}", self.name, attribute.path().display()),
+                )
             })?;
         }
         self.cache_syncs += 1;
         Ok(())
     }
+}
+
+/// `value` in decimal, written into `buf` (no allocation on the frame path).
+fn decimal(buf: &mut [u8; 20], value: u64) -> &str {
+    let mut cursor = io::Cursor::new(&mut buf[..]);
+    write!(cursor, "{value}").expect("a u64 has at most 20 digits");
+    let len = cursor.position() as usize;
+    std::str::from_utf8(&buf[..len]).expect("digits are ASCII")
 }
 
 /// u-dma-buf builds without `IS_DMA_COHERENT` have no `dma_coherent` attribute: not coherent.

@@ -89,7 +89,8 @@ fn sync_for_device_writes_offset_size_direction_then_the_trigger() {
 }
 
 /// The trigger is a FIFO: an emulated u-dma-buf that records the span attributes at the moment
-/// the trigger is written, which is when the kernel reads them.
+/// the trigger is written, which is when the kernel reads them. The driver opens the trigger
+/// once and keeps it open: each trigger is one write on the same descriptor.
 #[test]
 fn sync_for_cpu_sets_the_span_before_triggering() {
     let tree = EmulatedTree::new();
@@ -100,12 +101,16 @@ fn sync_for_cpu_sets_the_span_before_triggering() {
     let (snapshots, recorded) = std::sync::mpsc::channel();
     let recorder_dir = dir.clone();
     let recorder = std::thread::spawn(move || {
-        for _ in 0..2 {
-            let mut value = String::new();
-            // Blocks until the driver opens the trigger; EOF when it closes it.
-            std::fs::File::open(recorder_dir.join("sync_for_cpu")).unwrap().read_to_string(&mut value).unwrap();
+        // Blocks until the driver opens the trigger (at open); EOF when it closes it (at drop).
+        let mut fifo = std::fs::File::open(recorder_dir.join("sync_for_cpu")).unwrap();
+        loop {
+            let mut value = [0u8; 16];
+            let n = fifo.read(&mut value).unwrap();
+            if n == 0 {
+                return;
+            }
             let snapshot = [
-                value,
+                String::from_utf8_lossy(&value[..n]).into_owned(),
                 attribute(&recorder_dir, "sync_offset"),
                 attribute(&recorder_dir, "sync_size"),
                 attribute(&recorder_dir, "sync_direction"),
@@ -114,14 +119,34 @@ fn sync_for_cpu_sets_the_span_before_triggering() {
         }
     });
     let mut rx = open(&tree, "rascene-rx1", DmaDirection::FromDevice).unwrap();
-    // One sync at a time: the next starts once the recorder has seen the previous trigger close.
+    // One sync at a time: the next starts once the recorder has seen the previous trigger.
     rx.sync_for_cpu(0, 4096).unwrap();
     assert_eq!(recorded.recv().unwrap(), ["1", "0", "4096", "2"].map(String::from));
     rx.sync_for_cpu(4096, 100).unwrap();
     assert_eq!(recorded.recv().unwrap(), ["1", "4096", "100", "2"].map(String::from));
-    recorder.join().unwrap();
     assert_eq!(rx.cache_syncs(), 2);
+    drop(rx);
+    recorder.join().unwrap();
     assert_eq!(attribute(&dir, "sync_for_device"), "0");
+}
+
+/// The attributes are opened once, at open: a sync takes no new file descriptor, so it goes on
+/// when the process has none left (EMFILE), as a daemon flooded with connections may. Shown by
+/// removing the attribute files after open: a driver that opened them per sync would fail.
+#[test]
+fn syncs_keep_the_attributes_open_from_open_on() {
+    let tree = EmulatedTree::new();
+    let dir = tree.add_udmabuf(&tree.udmabuf_root, &UdmabufSpec::new("rascene-rx4", 0x4100_0000, 64 * KIB));
+    let mut rx = open(&tree, "rascene-rx4", DmaDirection::FromDevice).unwrap();
+    rx.sync_for_cpu(0, 64).unwrap();
+    for name in ["sync_offset", "sync_size", "sync_direction", "sync_for_cpu", "sync_for_device"] {
+        std::fs::remove_file(dir.join(name)).unwrap();
+    }
+    for i in 1..100 {
+        rx.sync_for_cpu(i * 64, 64).unwrap();
+        rx.sync_for_device(i * 64, 64).unwrap();
+    }
+    assert_eq!(rx.cache_syncs(), 199);
 }
 
 #[test]
