@@ -17,13 +17,20 @@
 //!
 //! A line that is not one of these gets `{"ok": false, "error": "..."}` and changes nothing;
 //! the connection goes on. A line longer than 4096 bytes closes the connection.
+//!
+//! At most `max_connections` (16) connections are open at once: one more closes the oldest, so
+//! a newcomer is always served, however many connections another client holds. A connection that sends no complete line, or does not take its reply, within
+//! `idle_timeout_s` (10 s) gets an error reply naming the key and is closed: idle clients and
+//! partial lines cannot hold the daemon's descriptors.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::Arc;
+use std::time::Duration;
 
 use crossbeam_channel::Sender;
 use rascene_proto::calibration::CalibrationTable;
+use rascene_proto::error::check_range;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::status::{self, DaemonStatus};
 use rascene_proto::ConfigError;
@@ -49,11 +56,23 @@ pub struct ControlConfig {
     pub socket_path: PathBuf,
     /// Its permission bits (connecting needs write permission), 0 to 0o777.
     pub socket_mode: u32,
+    /// Connections open at once; one more closes the oldest. 1 to 1024.
+    pub max_connections: usize,
+    /// A connection that sends no complete request line, or does not take a reply, for this
+    /// long is closed (idle clients and partial lines hold no descriptor for ever), s; 0.1 to
+    /// 3600.
+    pub idle_timeout_s: f64,
 }
 
 impl Default for ControlConfig {
     fn default() -> Self {
-        ControlConfig { enabled: true, socket_path: PathBuf::from("/run/rascene/control.sock"), socket_mode: 0o660 }
+        ControlConfig {
+            enabled: true,
+            socket_path: PathBuf::from("/run/rascene/control.sock"),
+            socket_mode: 0o660,
+            max_connections: 16,
+            idle_timeout_s: 10.0,
+        }
     }
 }
 
@@ -74,7 +93,13 @@ impl ControlConfig {
                 "permission bits 0o000 to 0o777",
             ));
         }
+        check_range("control.max_connections", self.max_connections, 1, 1024, "connections")?;
+        check_range("control.idle_timeout_s", self.idle_timeout_s, 0.1, 3600.0, "s")?;
         Ok(())
+    }
+
+    fn idle_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.idle_timeout_s)
     }
 }
 
@@ -354,36 +379,73 @@ impl ControlServer {
                 .map_err(|e| format!("control.socket_path = {:?}: {e}", config.socket_path))?;
         let _entered = runtime.enter();
         let listener = UnixListener::from_std(listener).map_err(|e| format!("control socket: {e}"))?;
-        let task = runtime.spawn(accept_loop(listener, handle));
+        let limits = ConnectionLimits { max_connections: config.max_connections, idle_timeout: config.idle_timeout() };
+        let task = runtime.spawn(accept_loop(listener, handle, limits));
         info!(socket = %config.socket_path.display(), "control socket listening");
         Ok(ControlServer { _socket_file: socket_file, task })
     }
 }
 
-async fn accept_loop(listener: UnixListener, handle: ControlHandle) {
+/// What the clients may hold of the daemon: `max_connections` connections, each for a bounded
+/// idle time.
+struct ConnectionLimits {
+    max_connections: usize,
+    idle_timeout: Duration,
+}
+
+async fn accept_loop(listener: UnixListener, handle: ControlHandle, limits: ConnectionLimits) {
+    // Oldest first. When all slots are taken, the oldest connection is closed for the newcomer:
+    // a client that opens many connections and sends nothing holds no slot for long, and a
+    // newcomer (`rascene status`, whose request follows at once) is always served.
+    let mut open: std::collections::VecDeque<tokio::task::JoinHandle<()>> = Default::default();
+    let mut evicted = 0u64;
     loop {
         match listener.accept().await {
             Ok((stream, _)) => {
-                tokio::spawn(serve_connection(stream, handle.clone()));
+                open.retain(|task| !task.is_finished());
+                if open.len() >= limits.max_connections {
+                    if let Some(oldest) = open.pop_front() {
+                        oldest.abort();
+                    }
+                    evicted += 1;
+                    // Logged at the 1st, 2nd, 4th, 8th... eviction: a flood does not flood the log.
+                    if evicted.is_power_of_two() {
+                        warn!(
+                            evicted,
+                            "control socket: {} connections open (control.max_connections); closed the oldest",
+                            limits.max_connections
+                        );
+                    }
+                }
+                open.push_back(tokio::spawn(serve_connection(stream, handle.clone(), limits.idle_timeout)));
             }
             Err(e) => {
+                // EMFILE and the like: do not spin on a listener that stays readable.
                 warn!("control socket: accept failed: {e}");
-                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+                tokio::time::sleep(Duration::from_millis(100)).await;
             }
         }
     }
 }
 
-async fn serve_connection(stream: UnixStream, handle: ControlHandle) {
+async fn serve_connection(stream: UnixStream, handle: ControlHandle, idle: Duration) {
     let (read, mut write) = stream.into_split();
     let mut lines = BufReader::new(read.take_limited()).lines();
     loop {
-        let line = match lines.next_line().await {
-            Ok(Some(line)) => line,
-            Ok(None) => return,
-            Err(e) => {
+        let line = match tokio::time::timeout(idle, lines.next_line()).await {
+            Ok(Ok(Some(line))) => line,
+            Ok(Ok(None)) => return,
+            Ok(Err(e)) => {
                 let reply = Reply::error(format!("{e}; closing the connection"));
-                let _ = write_reply(&mut write, &reply).await;
+                let _ = tokio::time::timeout(idle, write_reply(&mut write, &reply)).await;
+                return;
+            }
+            Err(_) => {
+                let reply = Reply::error(format!(
+                    "no complete request line within {} s (control.idle_timeout_s); closing the connection",
+                    idle.as_secs_f64()
+                ));
+                let _ = tokio::time::timeout(idle, write_reply(&mut write, &reply)).await;
                 return;
             }
         };
@@ -391,16 +453,21 @@ async fn serve_connection(stream: UnixStream, handle: ControlHandle) {
             continue;
         }
         let reply = handle.execute(&line);
-        if write_reply(&mut write, &reply).await.is_err() {
+        // A client that does not read its replies is closed too.
+        if !matches!(tokio::time::timeout(idle, write_reply(&mut write, &reply)).await, Ok(Ok(()))) {
             return;
         }
     }
 }
 
-async fn write_reply(write: &mut tokio::net::unix::OwnedWriteHalf, reply: &Reply) -> std::io::Result<()> {
+fn reply_line(reply: &Reply) -> String {
     let mut text = serde_json::to_string(reply).expect("replies serialise");
     text.push('\n');
-    write.write_all(text.as_bytes()).await
+    text
+}
+
+async fn write_reply(write: &mut tokio::net::unix::OwnedWriteHalf, reply: &Reply) -> std::io::Result<()> {
+    write.write_all(reply_line(reply).as_bytes()).await
 }
 
 /// A reader that fails a line longer than [`MAX_REQUEST_BYTES`] instead of buffering it.

@@ -450,6 +450,32 @@ fn connections_beyond_max_connections_are_refused_with_a_reason() {
 }
 
 #[test]
+fn idle_connections_are_closed_so_they_cannot_lock_out_other_senders() {
+    let dir = Scratch::new("idle");
+    let running = Running::start(PayloadConfig { max_connections: 2, idle_timeout_s: 0.5, ..dir.config() });
+    // Two clients take both slots and send nothing, one of them half a length prefix.
+    let idle = running.connect();
+    let mut partial = running.connect();
+    partial.write_all(&[3, 0]).unwrap();
+    running.wait_for("both slots taken", |s| s.connections_open == 2);
+    let mut refused = running.connect();
+    assert_eq!(read_refusal(&mut refused).code, RefusalCode::TooManyConnections);
+    // Half a second later both are closed and counted (the partial one inside a frame counts as
+    // timed out, not as a truncation the client chose); a sender gets through.
+    running.wait_for("the idle connections closed", |s| s.connections_open == 0);
+    for mut stream in [idle, partial] {
+        assert_eq!(stream.read(&mut [0u8; 8]).unwrap(), 0, "closed by the daemon");
+    }
+    let mut sender = running.connect();
+    let mut frame = Vec::new();
+    write_frame(&mut sender, b"through", &mut frame);
+    assert_eq!(&running.take().payload[..], b"through");
+    let s = running.ingest().snapshot();
+    assert_eq!((s.connections_timed_out, s.connections_refused, s.connection_errors), (2, 1, 0), "{s}");
+    assert!(s.to_string().contains("2 timed out"), "{s}");
+}
+
+#[test]
 fn a_connection_closed_inside_a_frame_is_a_counted_connection_error() {
     let dir = Scratch::new("truncated");
     let running = Running::start(dir.config());

@@ -212,8 +212,34 @@ impl DaemonProcess {
     /// Starts `rascened --config <config> --service-prefix <prefix> <args>`, its log in
     /// `<scratch>/<log_name>`.
     pub fn start(scratch: &Path, log_name: &str, config: &Path, prefix: &str, args: &[&str]) -> DaemonProcess {
+        Self::spawn(Command::new(binary("rascened")), scratch, log_name, config, prefix, args)
+    }
+
+    /// [`DaemonProcess::start`] with at most `limit` open file descriptors (RLIMIT_NOFILE, as
+    /// systemd's `LimitNOFILE=` sets it), through the shell's `ulimit -n`.
+    pub fn start_with_descriptor_limit(
+        scratch: &Path,
+        log_name: &str,
+        config: &Path,
+        prefix: &str,
+        args: &[&str],
+        limit: u32,
+    ) -> DaemonProcess {
+        let mut shell = Command::new("sh");
+        shell.arg("-c").arg(format!("ulimit -n {limit} && exec \"$0\" \"$@\"")).arg(binary("rascened"));
+        Self::spawn(shell, scratch, log_name, config, prefix, args)
+    }
+
+    fn spawn(
+        mut command: Command,
+        scratch: &Path,
+        log_name: &str,
+        config: &Path,
+        prefix: &str,
+        args: &[&str],
+    ) -> DaemonProcess {
         let log = scratch.join(log_name);
-        let child = Command::new(binary("rascened"))
+        let child = command
             .arg("--config")
             .arg(config)
             .arg("--service-prefix")

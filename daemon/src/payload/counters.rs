@@ -17,6 +17,8 @@ pub struct IngestCounters {
     pub(crate) connection_errors: AtomicU64,
     /// Connections refused because `max_connections` were open.
     pub(crate) connections_refused: AtomicU64,
+    /// Connections closed because they sent nothing for `idle_timeout_s`.
+    pub(crate) connections_timed_out: AtomicU64,
     pub(crate) connections_open: AtomicU64,
     pub(crate) connections_total: AtomicU64,
     /// Refusal replies not delivered (the client did not read them, or the send failed).
@@ -33,6 +35,7 @@ pub struct IngestSnapshot {
     pub refused_rx_overflow: u64,
     pub connection_errors: u64,
     pub connections_refused: u64,
+    pub connections_timed_out: u64,
     pub connections_open: u64,
     pub connections_total: u64,
     pub replies_lost: u64,
@@ -57,6 +60,7 @@ impl IngestCounters {
             refused_rx_overflow: self.refused_rx_overflow.load(Relaxed),
             connection_errors: self.connection_errors.load(Relaxed),
             connections_refused: self.connections_refused.load(Relaxed),
+            connections_timed_out: self.connections_timed_out.load(Relaxed),
             connections_open: self.connections_open.load(Relaxed),
             connections_total: self.connections_total.load(Relaxed),
             replies_lost: self.replies_lost.load(Relaxed),
@@ -90,6 +94,9 @@ impl fmt::Display for IngestSnapshot {
             self.connection_errors,
             self.connections_refused,
         )?;
+        if self.connections_timed_out > 0 {
+            write!(f, ", {} timed out", self.connections_timed_out)?;
+        }
         if self.replies_lost > 0 {
             write!(f, ", {} replies lost", self.replies_lost)?;
         }

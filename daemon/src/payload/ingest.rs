@@ -67,6 +67,7 @@ struct Shared {
     counters: Arc<IngestCounters>,
     max_packet: usize,
     max_connections: usize,
+    idle_timeout: std::time::Duration,
 }
 
 impl Ingest {
@@ -99,6 +100,7 @@ impl Ingest {
             counters: ingest.counters.clone(),
             max_packet: config.max_packet_bytes,
             max_connections: config.max_connections,
+            idle_timeout: std::time::Duration::from_secs_f64(config.idle_timeout_s),
         });
         let _entered = runtime.enter();
         let listener = UnixListener::from_std(listener).map_err(|e| IngestError::UnixSocket {
@@ -230,6 +232,8 @@ enum ConnectionEnd {
     },
     /// The receiver is gone (the daemon is stopping).
     QueueClosed,
+    /// Nothing arrived for `idle_timeout_s` while the daemon waited for the client's bytes.
+    Idle,
 }
 
 impl From<io::Error> for ConnectionEnd {
@@ -260,6 +264,10 @@ async fn connection(stream: UnixStream, source: u64, shared: Arc<Shared>) {
     match conn.serve().await {
         Ok(()) => debug!(source, "payload connection closed"),
         Err(ConnectionEnd::QueueClosed) => {}
+        Err(ConnectionEnd::Idle) => {
+            IngestCounters::add(&shared.counters.connections_timed_out, 1);
+            debug!(source, "payload connection closed: nothing sent for payload.idle_timeout_s");
+        }
         Err(ConnectionEnd::Io(e)) => {
             IngestCounters::add(&shared.counters.connection_errors, 1);
             debug!(source, "payload connection failed: {e}");
@@ -370,13 +378,18 @@ impl Connection<'_> {
 
     /// One read into the buffer's free room; 0 at end of stream. Pending replies are written
     /// whenever the socket takes them meanwhile.
-    async fn read_some(&mut self) -> io::Result<usize> {
+    async fn read_some(&mut self) -> Result<usize, ConnectionEnd> {
+        let deadline = tokio::time::Instant::now() + self.shared.idle_timeout;
         loop {
             if self.replies.is_empty() || self.replies_dead {
-                self.stream.readable().await?;
+                match tokio::time::timeout_at(deadline, self.stream.readable()).await {
+                    Ok(r) => r?,
+                    Err(_) => return Err(ConnectionEnd::Idle),
+                }
             } else {
                 tokio::select! {
                     r = self.stream.readable() => r?,
+                    _ = tokio::time::sleep_until(deadline) => return Err(ConnectionEnd::Idle),
                     w = self.stream.writable() => {
                         w?;
                         self.flush_replies();
@@ -387,7 +400,7 @@ impl Connection<'_> {
             match self.stream.try_read_buf(&mut self.buf) {
                 Ok(n) => return Ok(n),
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => continue,
-                Err(e) => return Err(e),
+                Err(e) => return Err(e.into()),
             }
         }
     }

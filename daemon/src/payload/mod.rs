@@ -38,6 +38,10 @@
 //! | 3 `framing_lost` | `L > 16 MiB` ([`MAX_SKIP_BYTES`]): almost certainly not a length (a client out of step, or not speaking this protocol), so skipping L bytes would swallow the stream | the daemon closes the connection |
 //! | 4 `too_many_connections` | `max_connections` connections already open | sent as the connection opens (index 0), then closed |
 //!
+//! A connection that sends nothing for `idle_timeout_s` (30 s) while the daemon waits for its
+//! bytes is closed without a reply and counted (`timed out` in the status line); one held by
+//! backpressure is not idle.
+//!
 //! Backpressure: when the queue is full the connection stops being read, so the socket
 //! buffers fill and the client's `write()` blocks (or returns `EAGAIN` on a non-blocking
 //! socket) until the Tx side takes packets. Refusal replies are written without blocking: a
@@ -124,6 +128,10 @@ pub struct PayloadConfig {
     pub queue_packets: usize,
     /// Unix connections open at once; one more is refused (code 4) and closed.
     pub max_connections: usize,
+    /// A Unix connection that sends nothing for this long while the daemon waits for its bytes
+    /// is closed (not while backpressure holds it): idle clients cannot hold every connection
+    /// slot, s; 0.1 to 3600.
+    pub idle_timeout_s: f64,
     /// Subcarrier modulation of the payload symbols: "qpsk" or "qam16" (proto/PAYLOAD.md).
     pub modulation: rascene_proto::payload::Modulation,
     /// The stream id every packet carries (its header's `stream_id`).
@@ -155,6 +163,7 @@ impl Default for PayloadConfig {
             max_packet_bytes: 8192,
             queue_packets: 256,
             max_connections: 16,
+            idle_timeout_s: 30.0,
             modulation: rascene_proto::payload::Modulation::Qpsk,
             stream_id: 1,
             beam_azimuth_deg: 0.0,
@@ -214,6 +223,7 @@ impl PayloadConfig {
         check_range("payload.max_packet_bytes", self.max_packet_bytes, 1, MAX_PAYLOAD_BYTES, "bytes")?;
         check_range("payload.queue_packets", self.queue_packets, 1, 65_536, "packets")?;
         check_range("payload.max_connections", self.max_connections, 1, 1024, "")?;
+        check_range("payload.idle_timeout_s", self.idle_timeout_s, 0.1, 3600.0, "s")?;
         check_range("payload.beam_azimuth_deg", self.beam_azimuth_deg, -60.0, 60.0, "degrees")?;
         check_range("payload.beam_elevation_deg", self.beam_elevation_deg, -60.0, 60.0, "degrees")?;
         // 43 symbols hold the largest packet at QPSK (9028 bytes at 211 bytes per symbol).

@@ -1,0 +1,132 @@
+//! The service against another local client that holds connections open: on the device code
+//! path (`hwsim serve`) and under a descriptor limit, a flood of hung control connections
+//! neither stops sensing nor keeps the operator's `rascene status` from an answer.
+//!
+//! Needs the `hwsim`, `rascened` and `rascene` binaries built (see `rascene_tests::processes`),
+//! and `python3` for the flooding clients.
+
+use std::ffi::OsStr;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProcess, HwsimServe, ScratchDir};
+use rascene_tests::{receive_status, unique_prefix};
+
+const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Hung connections, from [`FLOODERS`] processes of [`CONNECTIONS_PER_FLOODER`] each (within
+/// any default descriptor limit of theirs).
+const FLOODERS: usize = 4;
+const CONNECTIONS_PER_FLOODER: usize = 500;
+
+/// The daemon's RLIMIT_NOFILE here: the old default the unit left it at (the unit now sets
+/// `LimitNOFILE=65536`), below the flood's 2000 connections.
+const DESCRIPTOR_LIMIT: u32 = 1024;
+
+/// Opens `count` connections to a Unix socket, every other one with half a request line, prints
+/// how many it holds, and keeps them until its stdin closes.
+const FLOODER: &str = r#"
+import socket, sys
+path, count = sys.argv[1], int(sys.argv[2])
+held = []
+for i in range(count):
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(path)
+    if i % 2:
+        s.send(b'{"command": "sta')
+    held.append(s)
+print(len(held), flush=True)
+sys.stdin.read()
+"#;
+
+struct Flooder(Child);
+
+impl Flooder {
+    fn start(socket: &Path) -> Flooder {
+        let child = Command::new("python3")
+            .arg("-c")
+            .arg(FLOODER)
+            .arg(socket)
+            .arg(CONNECTIONS_PER_FLOODER.to_string())
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("python3 runs");
+        Flooder(child)
+    }
+
+    /// Waits until it has opened all its connections.
+    fn wait_connected(&mut self) {
+        let mut line = String::new();
+        BufReader::new(self.0.stdout.as_mut().expect("piped")).read_line(&mut line).expect("the flooder's count");
+        assert_eq!(line.trim(), CONNECTIONS_PER_FLOODER.to_string(), "every connection opened");
+    }
+}
+
+impl Drop for Flooder {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn rascene_status(socket: &Path) -> (bool, String) {
+    let output =
+        Command::new(binary("rascene")).arg("--socket").arg(socket).arg("status").output().expect("rascene runs");
+    (
+        output.status.success(),
+        String::from_utf8_lossy(&output.stdout).into_owned() + &String::from_utf8_lossy(&output.stderr),
+    )
+}
+
+#[test]
+fn two_thousand_hung_control_connections_neither_stop_sensing_nor_lock_out_status() {
+    let scratch = ScratchDir::new("flood");
+    let board = HwsimServe::start(scratch.path(), &[OsStr::new("--pacing"), OsStr::new("real-time")], STARTUP_TIMEOUT);
+    let prefix = unique_prefix("flood");
+    let mut daemon = DaemonProcess::start_with_descriptor_limit(
+        scratch.path(),
+        "rascened.log",
+        &board.layout.daemon_config(),
+        &prefix,
+        &[],
+        DESCRIPTOR_LIMIT,
+    );
+    wait_for_radio_frame_service(&prefix, STARTUP_TIMEOUT, &mut daemon);
+    let control = board.layout.daemon_control_socket();
+    let before = receive_status(&prefix, STARTUP_TIMEOUT);
+
+    let mut flooders: Vec<Flooder> = (0..FLOODERS).map(|_| Flooder::start(&control)).collect();
+    for flooder in &mut flooders {
+        flooder.wait_connected();
+    }
+    // All 2000 are held by their clients; the daemon keeps at most 16 of them open. The
+    // operator is answered, again and again, while they hang on.
+    for attempt in 0..5 {
+        let (ok, text) = rascene_status(&control);
+        assert!(ok && text.contains("frames/s"), "attempt {attempt}: {text}\ndaemon log:\n{}", daemon.log());
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // Counted on the board's frame counter: every frame of the flood's span was published.
+    let during = receive_status(&prefix, STARTUP_TIMEOUT);
+    drop(flooders);
+    assert!(daemon.is_running(), "the daemon stopped; its log:\n{}", daemon.log());
+    let published = during.frames_published - before.frames_published;
+    assert!(published >= 5, "frames flowed through the flood: {published}");
+    assert_eq!(
+        (during.lost_in_sequence, during.dropped_processing_behind, during.publish_errors),
+        (before.lost_in_sequence, before.dropped_processing_behind, before.publish_errors),
+        "no frame lost, dropped or unpublished during the flood: {during:?}"
+    );
+    assert_eq!(
+        (during.timeouts, during.dma_errors, during.core_errors, during.short_transfers),
+        (before.timeouts, before.dma_errors, before.core_errors, before.short_transfers),
+        "no board fault: {during:?}"
+    );
+    assert!(during.flags & rascene_proto::status::FLAG_RF_ON != 0, "RF stayed on: {during:?}");
+    let log = std::fs::read_to_string(scratch.path().join("rascened.log")).expect("the daemon's log");
+    assert!(log.contains("closed the oldest"), "the flood reached the cap:\n{}", daemon.log());
+    assert!(!log.contains("accept failed"), "no descriptor ran out:\n{log}");
+}
