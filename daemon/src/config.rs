@@ -214,14 +214,7 @@ impl DaemonConfig {
         check_range("board.frame_timeout_ms", self.board.frame_timeout_ms, 0, 60_000, "ms")?;
         check_range("board.rx_buffers", self.board.rx_buffers, 2, 16, "")?;
         check_range("board.max_consecutive_faults", self.board.max_consecutive_faults, 1, 100_000, "")?;
-        let prefix = &self.publish.service_prefix;
-        if prefix.is_empty() || prefix.len() > 200 || prefix.chars().any(|c| c.is_whitespace() || c.is_control()) {
-            return Err(ConfigError::out_of_range(
-                "publish.service_prefix",
-                format!("{prefix:?}"),
-                "1 to 200 characters without white space",
-            ));
-        }
+        check_service_prefix(&self.publish.service_prefix)?;
         self.outputs.validate()?;
         self.pose.validate(&self.numerology)?;
         self.sim.rf.validate().map_err(|e| e.within("sim"))?;
@@ -258,6 +251,26 @@ fn span_hint(text: &str, span: Option<std::ops::Range<usize>>) -> String {
     let line = before.matches('\n').count() + 1;
     let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
     format!(" (line {line}, column {column})")
+}
+
+/// The service prefix names iceoryx2 services (`<prefix>/radio_frame`) and, under `--sim`, a
+/// directory below the user's runtime directory: it must stay one relative path below it.
+fn check_service_prefix(prefix: &str) -> Result<(), ConfigError> {
+    let segment_ok = |segment: &str| {
+        !segment.is_empty()
+            && segment != "."
+            && segment != ".."
+            && segment.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
+    };
+    if prefix.len() > 200 || !prefix.split('/').all(segment_ok) {
+        return Err(ConfigError::out_of_range(
+            "publish.service_prefix",
+            format!("{:?}", prefix.chars().take(60).collect::<String>()),
+            "1 to 200 characters: letters, digits, '.', '_' and '-', in segments separated by '/' \
+             (no empty, '.' or '..' segment, no leading or trailing '/')",
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -329,5 +342,18 @@ mod tests {
         assert!(e.contains("outputs.window.period_s") && e.contains("0.01 to 3600 s"), "{e}");
         let e = DaemonConfig::from_toml_str("[sim.rf]\nnoise_figure_db = 45.0\n").unwrap_err().to_string();
         assert!(e.contains("sim.rf.noise_figure_db") && e.contains("0 to 30"), "{e}");
+    }
+
+    #[test]
+    fn a_service_prefix_stays_one_relative_path() {
+        for good in ["rascene", "lab-2/rascene_a", "r.1"] {
+            let config = DaemonConfig { publish: PublishConfig { service_prefix: good.into() }, ..Default::default() };
+            config.validate().unwrap_or_else(|e| panic!("{good}: {e}"));
+        }
+        for bad in ["", "/", "../x", "/etc", "a//b", "a/", "a/./b", "a b", "a\u{7}", "ä"] {
+            let config = DaemonConfig { publish: PublishConfig { service_prefix: bad.into() }, ..Default::default() };
+            let e = config.validate().expect_err(bad).to_string();
+            assert!(e.contains("publish.service_prefix") && e.contains("no empty, '.' or '..' segment"), "{bad}: {e}");
+        }
     }
 }

@@ -368,21 +368,32 @@ impl Drop for ControlServer {
     }
 }
 
-impl ControlServer {
-    pub fn start(
-        config: &ControlConfig,
-        handle: ControlHandle,
-        runtime: &tokio::runtime::Handle,
-    ) -> Result<ControlServer, String> {
+/// The control socket bound but not yet served: bound before the daemon starts, so that a
+/// socket that cannot be bound (a live daemon on it, a bad directory) stops the start before RF
+/// goes on.
+pub struct BoundControl {
+    listener: std::os::unix::net::UnixListener,
+    socket_file: SocketFile,
+    limits: ConnectionLimits,
+    path: PathBuf,
+}
+
+impl BoundControl {
+    pub fn bind(config: &ControlConfig) -> Result<BoundControl, String> {
         let (listener, socket_file) =
             local_socket::bind(&config.socket_path, config.socket_mode, "control.socket_path")
                 .map_err(|e| format!("control.socket_path = {:?}: {e}", config.socket_path))?;
-        let _entered = runtime.enter();
-        let listener = UnixListener::from_std(listener).map_err(|e| format!("control socket: {e}"))?;
         let limits = ConnectionLimits { max_connections: config.max_connections, idle_timeout: config.idle_timeout() };
-        let task = runtime.spawn(accept_loop(listener, handle, limits));
-        info!(socket = %config.socket_path.display(), "control socket listening");
-        Ok(ControlServer { _socket_file: socket_file, task })
+        Ok(BoundControl { listener, socket_file, limits, path: config.socket_path.clone() })
+    }
+
+    /// Serves `handle`'s daemon on `runtime` until the server is dropped.
+    pub fn serve(self, handle: ControlHandle, runtime: &tokio::runtime::Handle) -> Result<ControlServer, String> {
+        let _entered = runtime.enter();
+        let listener = UnixListener::from_std(self.listener).map_err(|e| format!("control socket: {e}"))?;
+        let task = runtime.spawn(accept_loop(listener, handle, self.limits));
+        info!(socket = %self.path.display(), "control socket listening");
+        Ok(ControlServer { _socket_file: self.socket_file, task })
     }
 }
 

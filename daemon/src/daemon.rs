@@ -31,7 +31,7 @@ use crate::control::ControlHandle;
 use crate::dsp::tx::SensingWaveform;
 use crate::outputs::{OutputTables, Outputs};
 use crate::payload::tx::{SensingBurst, SensingLane};
-use crate::payload::{Ingest, IngestError, IngestSnapshot, TxCounters, TxScheduler, TxSnapshot};
+use crate::payload::{Ingest, IngestError, IngestSnapshot, PayloadReceiver, TxCounters, TxScheduler, TxSnapshot};
 use crate::pipeline::Pipeline;
 use crate::pose::{PoseConfig, PoseSource, PoseSourceKind, ServicePoseSource};
 use crate::publisher::{PublishError, RadioFramePublisher};
@@ -329,6 +329,12 @@ impl Daemon {
             Err(_) => return Err(DaemonError::ThreadDied("processing")),
         };
 
+        // Every socket is bound before RF can go on: one that cannot be bound (a port or path in
+        // use) stops the start with nothing aired.
+        let ingest = match (payload_runtime, comm_tx.is_some()) {
+            (Some(runtime), true) => Some(Ingest::start(&config.payload, runtime)?),
+            _ => None,
+        };
         let acquisition = {
             let stop = stop.clone();
             let stats = stats.clone();
@@ -368,9 +374,9 @@ impl Daemon {
             numerology: numerology.clone(),
             simulated,
         };
-        if let (Some(runtime), Some(comm)) = (payload_runtime, comm_tx) {
+        if let (Some(comm), Some(ingest)) = (comm_tx, ingest) {
             // On error the daemon drops here: both threads stop and RF goes off.
-            daemon.payload = Some(daemon.start_payload(config, comm, sensing_lane, runtime)?);
+            daemon.payload = Some(daemon.start_payload(config, comm, sensing_lane, ingest)?);
         }
         Ok(daemon)
     }
@@ -380,12 +386,11 @@ impl Daemon {
         config: &DaemonConfig,
         comm: CommTx,
         sensing_lane: Option<SensingLane>,
-        runtime: &tokio::runtime::Handle,
+        (ingest, packets): (Ingest, PayloadReceiver),
     ) -> Result<PayloadStream, DaemonError> {
         let in_sensing_symbols = sensing_lane.is_some();
         let p = &config.payload;
         let tx_counters = Arc::new(TxCounters::default());
-        let (ingest, packets) = Ingest::start(p, runtime)?;
         let scheduler = TxScheduler::new(comm, packets, &config.numerology, p, sensing_lane, tx_counters.clone())
             .map_err(|e| DaemonError::Payload(e.to_string()))?;
         let stop = self.stop.clone();
@@ -395,7 +400,7 @@ impl Daemon {
             .map_err(|_| DaemonError::ThreadDied("payload Tx"))?;
         info!(
             unix = %ingest.unix_socket_path().display(),
-            udp = %ingest.udp_local_addr(),
+            udp = %ingest.udp_local_addr().map_or("off".to_string(), |a| a.to_string()),
             modulation = ?p.modulation,
             beam_azimuth_deg = p.beam_azimuth_deg,
             beam_elevation_deg = p.beam_elevation_deg,
@@ -423,8 +428,8 @@ impl Daemon {
         self.payload.as_ref().map(|p| (p.ingest.snapshot(), p.tx_counters.snapshot()))
     }
 
-    /// Where the ingest listens: the Unix socket path and the UDP address.
-    pub fn payload_endpoints(&self) -> Option<(std::path::PathBuf, std::net::SocketAddr)> {
+    /// Where the ingest listens: the Unix socket path and the UDP address (when enabled).
+    pub fn payload_endpoints(&self) -> Option<(std::path::PathBuf, Option<std::net::SocketAddr>)> {
         self.payload.as_ref().map(|p| (p.ingest.unix_socket_path().to_path_buf(), p.ingest.udp_local_addr()))
     }
 

@@ -3,7 +3,7 @@
 //! permissions, and removed at shutdown only while still ours.
 
 use std::io;
-use std::os::unix::fs::{FileTypeExt, MetadataExt, PermissionsExt};
+use std::os::unix::fs::{DirBuilderExt, FileTypeExt, MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 
 use tracing::{info, warn};
@@ -51,6 +51,19 @@ pub fn bind(path: &Path, mode: u32, key: &str) -> Result<(std::os::unix::net::Un
             })?;
         }
     }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        let meta =
+            std::fs::metadata(dir).map_err(|e| format!("cannot inspect the directory {}: {e}", dir.display()))?;
+        // Anyone could replace our socket there (or put theirs first), and clients would talk to
+        // them: a sticky directory such as /tmp only lets owners remove their files.
+        if meta.mode() & 0o002 != 0 && meta.mode() & 0o1000 == 0 {
+            return Err(format!(
+                "the directory {} is writable by anyone (mode {:o}): use one of the service's own",
+                dir.display(),
+                meta.mode() & 0o7777
+            ));
+        }
+    }
     match std::fs::symlink_metadata(path) {
         Ok(meta) if meta.file_type().is_socket() => match std::os::unix::net::UnixStream::connect(path) {
             Ok(_) => return Err("another process is listening on this socket".into()),
@@ -75,9 +88,124 @@ pub fn bind(path: &Path, mode: u32, key: &str) -> Result<(std::os::unix::net::Un
 }
 
 /// Where a user's (not the service's) sockets go: `$XDG_RUNTIME_DIR`, else a per-user directory
-/// under /tmp (`rascened --sim` puts its payload and control sockets under `<this>/rascene/`).
-pub fn user_runtime_dir() -> PathBuf {
-    std::env::var_os("XDG_RUNTIME_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| std::env::temp_dir().join(format!("rascene-{}", nix::unistd::Uid::current())))
+/// `/tmp/rascene-<uid>` made 0700 (`rascened --sim` puts its payload and control sockets under
+/// `<this>/<prefix>/`). Either must be the user's own and writable by nobody else: a directory
+/// another user made could hold a socket of theirs in place of the daemon's.
+pub fn user_runtime_dir() -> Result<PathBuf, String> {
+    let dir = match std::env::var_os("XDG_RUNTIME_DIR").filter(|d| !d.is_empty()) {
+        Some(dir) => PathBuf::from(dir),
+        None => {
+            let dir = std::env::temp_dir().join(format!("rascene-{}", nix::unistd::Uid::current()));
+            match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+                Ok(()) => {}
+                Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {}
+                Err(e) => return Err(format!("cannot create {}: {e}", dir.display())),
+            }
+            dir
+        }
+    };
+    check_private_dir(&dir)?;
+    Ok(dir)
+}
+
+/// `dir` is a directory (not a link to one) of this user that no other user can write into.
+pub fn check_private_dir(dir: &Path) -> Result<(), String> {
+    let meta = std::fs::symlink_metadata(dir).map_err(|e| format!("cannot inspect {}: {e}", dir.display()))?;
+    let me = nix::unistd::Uid::current().as_raw();
+    if !meta.file_type().is_dir() {
+        return Err(format!("{} is not a directory (a link?): remove it, or set XDG_RUNTIME_DIR", dir.display()));
+    }
+    if meta.uid() != me {
+        return Err(format!(
+            "{} belongs to uid {}, not to you (uid {me}): another user may have made it to stand in for your \
+             sockets; remove it, or set XDG_RUNTIME_DIR",
+            dir.display(),
+            meta.uid()
+        ));
+    }
+    if meta.mode() & 0o022 != 0 {
+        return Err(format!(
+            "{} is writable by group or others (mode {:o}): chmod 700 it, or set XDG_RUNTIME_DIR",
+            dir.display(),
+            meta.mode() & 0o7777
+        ));
+    }
+    Ok(())
+}
+
+/// The uid at the other end of a connected Unix socket (SO_PEERCRED).
+pub fn peer_uid(stream: &std::os::unix::net::UnixStream) -> io::Result<u32> {
+    let credentials = nix::sys::socket::getsockopt(stream, nix::sys::socket::sockopt::PeerCredentials)?;
+    Ok(credentials.uid())
+}
+
+/// A client's check of the daemon it connected to at `socket`: the server must run as root or as
+/// the owner of the socket's directory, and that directory must be writable by nobody else.
+/// Otherwise another user may have put a socket of theirs in the daemon's place, and an answer
+/// (`rf_off: ok`) would come from them.
+pub fn check_server(stream: &std::os::unix::net::UnixStream, socket: &Path) -> Result<(), String> {
+    let server =
+        peer_uid(stream).map_err(|e| format!("{}: cannot read the server's credentials: {e}", socket.display()))?;
+    let dir = socket.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let meta = std::fs::metadata(dir).map_err(|e| format!("cannot inspect {}: {e}", dir.display()))?;
+    if server != 0 && server != meta.uid() {
+        return Err(format!(
+            "{}: the server runs as uid {server}, but {} belongs to uid {}: not the daemon's socket, refusing to talk \
+             to it",
+            socket.display(),
+            dir.display(),
+            meta.uid()
+        ));
+    }
+    if meta.mode() & 0o002 != 0 && meta.mode() & 0o1000 == 0 {
+        return Err(format!(
+            "{}: {} is writable by anyone (mode {:o}): anyone could have put this socket there, refusing to talk to it",
+            socket.display(),
+            dir.display(),
+            meta.mode() & 0o7777
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new().prefix(name).tempdir().expect("a scratch directory")
+    }
+
+    #[test]
+    fn a_runtime_directory_others_can_write_is_refused_with_the_fix() {
+        let root = scratch("rascene-private");
+        let dir = root.path().join("run");
+        std::fs::DirBuilder::new().mode(0o700).create(&dir).unwrap();
+        check_private_dir(&dir).unwrap();
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let e = check_private_dir(&dir).unwrap_err();
+        assert!(e.contains("writable by group or others (mode 777)") && e.contains("chmod 700"), "{e}");
+        let link = root.path().join("link");
+        std::os::unix::fs::symlink(&dir, &link).unwrap();
+        let e = check_private_dir(&link).unwrap_err();
+        assert!(e.contains("is not a directory (a link?)"), "{e}");
+    }
+
+    #[test]
+    fn a_client_talks_to_its_own_daemon_and_not_through_a_world_writable_directory() {
+        let root = scratch("rascene-server");
+        let socket = root.path().join("control.sock");
+        let (listener, _file) = bind(&socket, 0o600, "control.socket_path").unwrap();
+        let client = std::os::unix::net::UnixStream::connect(&socket).unwrap();
+        assert_eq!(peer_uid(&client).unwrap(), nix::unistd::Uid::current().as_raw());
+        check_server(&client, &socket).unwrap();
+        // A directory anyone may write into: whoever answers may not be the daemon.
+        std::fs::set_permissions(root.path(), std::fs::Permissions::from_mode(0o777)).unwrap();
+        let e = check_server(&client, &socket).unwrap_err();
+        assert!(e.contains("writable by anyone") && e.contains("refusing"), "{e}");
+        drop(listener);
+        std::fs::remove_file(&socket).unwrap();
+        let e = bind(&socket, 0o600, "control.socket_path").unwrap_err();
+        assert!(e.contains("writable by anyone (mode 777)"), "{e}");
+    }
 }

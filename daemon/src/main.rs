@@ -223,12 +223,16 @@ fn run(cli: Cli) -> Result<(), String> {
     if cli.sim {
         // /run/rascene is the service's; a user's simulation gets its own runtime directory,
         // one per service prefix (two simulations need two prefixes anyway).
-        let dir = rascened::local_socket::user_runtime_dir().join(&config.publish.service_prefix);
+        let dir = rascened::local_socket::user_runtime_dir()?.join(&config.publish.service_prefix);
         if config.payload.unix_socket_path == rascened::payload::PayloadConfig::default().unix_socket_path {
             config.payload.unix_socket_path = dir.join("payload.sock");
         }
         if config.control.socket_path == rascened::control::ControlConfig::default().socket_path {
             config.control.socket_path = dir.join("control.sock");
+        }
+        // The fixed default port would make a second simulation fail: any free port instead.
+        if config.payload.udp_bind == rascened::payload::PayloadConfig::default().udp_bind {
+            config.payload.udp_bind = "127.0.0.1:0".to_string();
         }
     }
     config.validate().map_err(|e| e.to_string())?;
@@ -273,12 +277,17 @@ fn run(cli: Cli) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the I/O runtime: {e}"))?;
+    // Bound before the daemon starts (and RF goes on), as the payload sockets are.
+    let control = match config.control.enabled {
+        true => Some(rascened::control::BoundControl::bind(&config.control)?),
+        false => None,
+    };
     let daemon =
         Daemon::start_with_payload(&config, setup, RunLimits { max_frames: cli.frames }, Some(runtime.handle()))
             .map_err(|e| e.to_string())?;
-    let control = match config.control.enabled {
-        true => Some(rascened::control::ControlServer::start(&config.control, daemon.control(), runtime.handle())?),
-        false => None,
+    let control = match control {
+        Some(bound) => Some(bound.serve(daemon.control(), runtime.handle())?),
+        None => None,
     };
     notify_systemd(&[sd_notify::NotifyState::Ready]);
     runtime.block_on(supervise(&daemon, &config.publish.service_prefix));
@@ -334,7 +343,7 @@ fn check_config(path: &std::path::Path, sim: bool, scene: Option<&std::path::Pat
             "  payload: {:?}, socket {}, UDP {}, beam {:.1} deg / {:.1} deg{}",
             p.modulation,
             p.unix_socket_path.display(),
-            p.udp_bind,
+            if p.udp_enabled { p.udp_bind.as_str() } else { "off" },
             p.beam_azimuth_deg,
             p.beam_elevation_deg,
             if p.sensing_symbols { ", in the sensing symbols too" } else { "" }

@@ -36,6 +36,7 @@ impl Scratch {
     fn config(&self) -> PayloadConfig {
         PayloadConfig {
             unix_socket_path: self.0.join("payload.sock"),
+            udp_enabled: true,
             udp_bind: "127.0.0.1:0".into(),
             ..PayloadConfig::default()
         }
@@ -112,7 +113,7 @@ impl Running {
 
     fn udp(&self) -> UdpSocket {
         let s = UdpSocket::bind("127.0.0.1:0").unwrap();
-        s.connect(self.ingest().udp_local_addr()).unwrap();
+        s.connect(self.ingest().udp_local_addr().expect("UDP enabled")).unwrap();
         s.set_read_timeout(Some(TIMEOUT)).unwrap();
         s
     }
@@ -497,7 +498,7 @@ fn socket_file_lifecycle() {
     drop(std::os::unix::net::UnixListener::bind(&path).unwrap());
     let mut running = Running::start(config.clone());
     assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
-    assert_ne!(running.ingest().udp_local_addr().port(), 0);
+    assert_ne!(running.ingest().udp_local_addr().expect("UDP enabled").port(), 0);
     // A live one is not taken over.
     let e = Ingest::start(&config, &running.handle).err().expect("a second ingest on a live socket").to_string();
     assert!(e.contains("payload.unix_socket_path") && e.contains("another process is listening"), "{e}");

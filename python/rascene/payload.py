@@ -21,9 +21,27 @@ _RECORD_HEADER = struct.Struct("<QHI")
 
 def default_socket_path(prefix: str = "rascene") -> str:
     """Where `rascened --sim --service-prefix PREFIX` listens by default:
-    $XDG_RUNTIME_DIR/PREFIX/payload.sock, else /tmp/rascene-<uid>/PREFIX/payload.sock."""
-    runtime = os.environ.get("XDG_RUNTIME_DIR") or os.path.join("/tmp", f"rascene-{os.getuid()}")
+    $XDG_RUNTIME_DIR/PREFIX/payload.sock, else $TMPDIR (or /tmp)/rascene-<uid>/PREFIX/payload.sock."""
+    runtime = os.environ.get("XDG_RUNTIME_DIR") or os.path.join(
+        os.environ.get("TMPDIR") or "/tmp", f"rascene-{os.getuid()}"
+    )
     return os.path.join(runtime, prefix, "payload.sock")
+
+
+def check_server(sock: socket.socket, path: str) -> None:
+    """Refuses a server another user may have put in the daemon's place, as `rascene` does: it
+    must run as root or as the owner of the socket's directory, which nobody else may write."""
+    creds = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+    _, server_uid, _ = struct.unpack("3i", creds)
+    directory = os.path.dirname(os.path.abspath(path))
+    st = os.stat(directory)
+    if server_uid not in (0, st.st_uid):
+        raise PermissionError(
+            f"{path}: the server runs as uid {server_uid}, but {directory} belongs to uid {st.st_uid}: "
+            "not the daemon's socket, refusing to send to it"
+        )
+    if st.st_mode & 0o002 and not st.st_mode & 0o1000:
+        raise PermissionError(f"{path}: {directory} is writable by anyone, refusing to send to it")
 
 
 class PayloadSender:
@@ -33,6 +51,11 @@ class PayloadSender:
         self.path = path or default_socket_path()
         self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._socket.connect(self.path)
+        try:
+            check_server(self._socket, self.path)
+        except PermissionError:
+            self._socket.close()
+            raise
 
     def send(self, packet: bytes) -> None:
         if not packet:

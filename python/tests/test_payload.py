@@ -28,7 +28,24 @@ def test_default_socket_path_follows_the_runtime_directory(monkeypatch: pytest.M
     monkeypatch.setenv("XDG_RUNTIME_DIR", "/run/user/1234")
     assert default_socket_path() == "/run/user/1234/rascene/payload.sock"
     monkeypatch.delenv("XDG_RUNTIME_DIR")
+    monkeypatch.delenv("TMPDIR", raising=False)
     assert default_socket_path() == f"/tmp/rascene-{os.getuid()}/rascene/payload.sock"
+    monkeypatch.setenv("TMPDIR", "/var/tmp")
+    assert default_socket_path() == f"/var/tmp/rascene-{os.getuid()}/rascene/payload.sock"
+
+
+def test_a_socket_in_a_directory_anyone_can_write_is_refused(tmp_path: Path) -> None:
+    import socket as sockets
+
+    path = tmp_path / "payload.sock"
+    server = sockets.socket(sockets.AF_UNIX, sockets.SOCK_STREAM)
+    server.bind(str(path))
+    server.listen(1)
+    PayloadSender(str(path)).close()  # our own, in our own directory
+    tmp_path.chmod(0o777)
+    with pytest.raises(PermissionError, match="writable by anyone"):
+        PayloadSender(str(path))
+    server.close()
 
 
 DAEMON_BIN = os.environ.get("RASCENED_BIN")

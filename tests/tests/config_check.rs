@@ -77,3 +77,34 @@ fn refusals_name_the_key_and_the_accepted_range() {
     let (ok, output) = check(&["--sim"], &path);
     assert!(ok, "{output}");
 }
+
+/// Without `XDG_RUNTIME_DIR` a user's sockets go under `$TMPDIR/rascene-<uid>`: one that another
+/// user could have made (here: writable by anyone) is refused by the daemon and by the client,
+/// naming the directory and the fix, before any socket is bound or trusted.
+#[test]
+fn a_runtime_directory_others_can_write_is_refused() {
+    use std::os::unix::fs::PermissionsExt;
+    let scratch = ScratchDir::new("runtime-dir");
+    let uid = String::from_utf8(Command::new("id").arg("-u").output().expect("id runs").stdout).unwrap();
+    let planted = scratch.path().join(format!("rascene-{}", uid.trim()));
+    std::fs::create_dir(&planted).unwrap();
+    std::fs::set_permissions(&planted, std::fs::Permissions::from_mode(0o777)).unwrap();
+    for (program, args) in [
+        // Would stop after one frame if it started.
+        ("rascened", vec!["--sim", "--frames", "1", "--service-prefix", "runtime-dir-test"]),
+        ("rascene", vec!["--prefix", "runtime-dir-test", "status"]),
+    ] {
+        let output = Command::new(binary(program))
+            .args(&args)
+            .env_remove("XDG_RUNTIME_DIR")
+            .env("TMPDIR", scratch.path())
+            .output()
+            .expect("runs");
+        let text = String::from_utf8_lossy(&output.stdout).into_owned() + &String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{program}: {text}");
+        assert!(
+            text.contains(&planted.display().to_string()) && text.contains("writable by group or others (mode 777)"),
+            "{program}: {text}"
+        );
+    }
+}

@@ -130,3 +130,29 @@ fn two_thousand_hung_control_connections_neither_stop_sensing_nor_lock_out_statu
     assert!(log.contains("closed the oldest"), "the flood reached the cap:\n{}", daemon.log());
     assert!(!log.contains("accept failed"), "no descriptor ran out:\n{log}");
 }
+
+/// Two simulations with different prefixes and the UDP ingest on: the default port gives way to
+/// a free one under `--sim`, so the second does not fail on the first's port.
+#[test]
+fn two_simulations_with_udp_ingest_run_side_by_side() {
+    let scratch = ScratchDir::new("two-sims");
+    let config = scratch.path().join("rascened.toml");
+    std::fs::write(&config, "[payload]\nudp_enabled = true\n").unwrap();
+    let mut daemons: Vec<(String, DaemonProcess)> = (0..2)
+        .map(|i| {
+            let prefix = unique_prefix("two-sims");
+            let daemon =
+                DaemonProcess::start(scratch.path(), &format!("rascened-{i}.log"), &config, &prefix, &["--sim"]);
+            (prefix, daemon)
+        })
+        .collect();
+    for (prefix, daemon) in &mut daemons {
+        wait_for_radio_frame_service(prefix, STARTUP_TIMEOUT, daemon);
+    }
+    for (i, (prefix, daemon)) in daemons.iter_mut().enumerate() {
+        let status = receive_status(prefix, STARTUP_TIMEOUT);
+        assert!(status.frames_published > 0 && daemon.is_running(), "daemon {i}: {status:?}\n{}", daemon.log());
+        let log = std::fs::read_to_string(scratch.path().join(format!("rascened-{i}.log"))).unwrap();
+        assert!(log.contains("udp=127.0.0.1:") && !log.contains("udp=127.0.0.1:47800"), "daemon {i}: {log}");
+    }
+}

@@ -11,7 +11,7 @@ use std::time::Duration;
 use clap::{Parser, Subcommand};
 use rascened::config::DaemonConfig;
 use rascened::control::{ControlConfig, Reply, StatusReport};
-use rascened::local_socket::user_runtime_dir;
+use rascened::local_socket::{check_server, user_runtime_dir};
 use rascened::quicklook::{render_png, QuicklookOptions};
 use rascened::recording::{self, CalibrationChoice, FramePick, RecordOptions, ReplayOptions, ReplayRate, Reprocess};
 
@@ -125,17 +125,18 @@ enum CalibrationArg {
     None,
 }
 
-fn default_socket(prefix: &str) -> PathBuf {
+fn default_socket(prefix: &str) -> Result<PathBuf, String> {
     let service = ControlConfig::default().socket_path;
     if service.exists() && prefix == "rascene" {
-        return service;
+        return Ok(service);
     }
-    user_runtime_dir().join(prefix).join("control.sock")
+    Ok(user_runtime_dir()?.join(prefix).join("control.sock"))
 }
 
 fn request(socket: &PathBuf, command: &str) -> Result<Reply, String> {
     let mut stream = UnixStream::connect(socket)
         .map_err(|e| format!("cannot connect to {} ({e}): is rascened running? (--socket PATH)", socket.display()))?;
+    check_server(&stream, socket)?;
     stream.set_read_timeout(Some(Duration::from_secs(5))).map_err(|e| e.to_string())?;
     writeln!(stream, "{{\"command\": \"{command}\"}}").map_err(|e| format!("{}: {e}", socket.display()))?;
     let mut line = String::new();
@@ -289,7 +290,13 @@ fn main() -> ExitCode {
             }
         };
     }
-    let socket = cli.socket.clone().unwrap_or_else(|| default_socket(&cli.prefix));
+    let socket = match cli.socket.clone().map_or_else(|| default_socket(&cli.prefix), Ok) {
+        Ok(socket) => socket,
+        Err(e) => {
+            eprintln!("rascene: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let command = match &cli.command {
         Command::Status { .. } => "status",
         Command::RfOff => "rf_off",

@@ -58,7 +58,7 @@ pub struct Ingest {
     unix_path: PathBuf,
     /// Removed with the ingest (if still ours).
     socket_file: Option<SocketFile>,
-    udp_addr: SocketAddr,
+    udp_addr: Option<SocketAddr>,
     tasks: Vec<JoinHandle<()>>,
 }
 
@@ -84,16 +84,22 @@ impl Ingest {
             counters: Arc::new(IngestCounters::default()),
             unix_path: config.unix_socket_path.clone(),
             socket_file: Some(socket_file),
-            udp_addr,
+            udp_addr: None,
             tasks: Vec::new(),
         };
         // From here on a failure drops `ingest`, which removes the socket file again.
-        let udp = bind_udp(udp_addr, config.udp_receive_buffer_bytes)
-            .map_err(|reason| IngestError::Udp { addr: config.udp_bind.clone(), reason })?;
-        ingest.udp_addr = udp.local_addr().map_err(|e| IngestError::Udp {
-            addr: config.udp_bind.clone(),
-            reason: format!("cannot read the bound address: {e}"),
-        })?;
+        let udp = match config.udp_enabled {
+            true => {
+                let udp = bind_udp(udp_addr, config.udp_receive_buffer_bytes)
+                    .map_err(|reason| IngestError::Udp { addr: config.udp_bind.clone(), reason })?;
+                ingest.udp_addr = Some(udp.local_addr().map_err(|e| IngestError::Udp {
+                    addr: config.udp_bind.clone(),
+                    reason: format!("cannot read the bound address: {e}"),
+                })?);
+                Some(udp)
+            }
+            false => None,
+        };
         let (queue, receiver) = PacketQueue::new(config.queue_packets, ingest.counters.clone());
         let shared = Arc::new(Shared {
             queue,
@@ -107,15 +113,17 @@ impl Ingest {
             path: config.unix_socket_path.clone(),
             reason: format!("cannot register with the I/O runtime: {e}"),
         })?;
-        let udp = UdpSocket::from_std(udp).map_err(|e| IngestError::Udp {
-            addr: config.udp_bind.clone(),
-            reason: format!("cannot register with the I/O runtime: {e}"),
-        })?;
         ingest.tasks.push(runtime.spawn(accept_loop(listener, shared.clone())));
-        ingest.tasks.push(runtime.spawn(udp_loop(udp, shared)));
+        if let Some(udp) = udp {
+            let udp = UdpSocket::from_std(udp).map_err(|e| IngestError::Udp {
+                addr: config.udp_bind.clone(),
+                reason: format!("cannot register with the I/O runtime: {e}"),
+            })?;
+            ingest.tasks.push(runtime.spawn(udp_loop(udp, shared)));
+        }
         info!(
             unix = %config.unix_socket_path.display(),
-            udp = %ingest.udp_addr,
+            udp = %ingest.udp_addr.map_or("off".to_string(), |a| a.to_string()),
             max_packet_bytes = config.max_packet_bytes,
             queue_packets = config.queue_packets,
             "payload ingest listening"
@@ -123,8 +131,9 @@ impl Ingest {
         Ok((ingest, receiver))
     }
 
-    /// The UDP address actually bound (the port chosen for `udp_bind` port 0).
-    pub fn udp_local_addr(&self) -> SocketAddr {
+    /// The UDP address actually bound (the port chosen for `udp_bind` port 0); `None` while
+    /// `udp_enabled` is off.
+    pub fn udp_local_addr(&self) -> Option<SocketAddr> {
         self.udp_addr
     }
 

@@ -50,7 +50,13 @@
 //! a frame (a partial packet) is counted as a connection error; that partial packet was never
 //! accepted.
 //!
-//! ## UDP socket on loopback (`[payload] udp_bind`)
+//! ## UDP socket on loopback (`[payload] udp_enabled`, `udp_bind`)
+//!
+//! Off unless `udp_enabled = true`. Loopback UDP has no permissions: every local user can send
+//! to it and so put bytes on the air, whatever the Unix socket's mode keeps out. Enable it only
+//! on a device whose local users are all trusted with the radio; the Unix socket (0660, the
+//! service's group) is the interface for everyone else. Under `--sim` the default port gives way
+//! to a free one (logged at start), so that two simulations do not collide.
 //!
 //! One datagram is one packet, no framing. A datagram larger than `max_packet_bytes` (or
 //! empty) is refused with a reply datagram to its sender:
@@ -117,6 +123,8 @@ pub struct PayloadConfig {
     pub unix_socket_path: PathBuf,
     /// Permission bits of the socket file (connecting needs write permission), 0 to 0o777.
     pub unix_socket_mode: u32,
+    /// Open the UDP socket too (module documentation: who can reach it).
+    pub udp_enabled: bool,
     /// UDP address to bind, loopback only (127.0.0.0/8 or ::1); port 0 picks a free port.
     pub udp_bind: String,
     /// SO_RCVBUF of the UDP socket, bytes; 0 keeps the system default (net.core.rmem_default).
@@ -158,6 +166,7 @@ impl Default for PayloadConfig {
             enabled: true,
             unix_socket_path: PathBuf::from("/run/rascene/payload.sock"),
             unix_socket_mode: 0o660,
+            udp_enabled: false,
             udp_bind: "127.0.0.1:47800".to_string(),
             udp_receive_buffer_bytes: 0,
             max_packet_bytes: 8192,
