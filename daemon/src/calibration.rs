@@ -250,9 +250,14 @@ pub enum CalibrationStep {
     Reflector { position_m: [f64; 3] },
 }
 
+/// The largest calibration file read, bytes: a table with the background of every pair and
+/// subcarrier is under 10 MB at the largest numerology.
+pub const MAX_CALIBRATION_FILE_BYTES: u64 = 64 << 20;
+
 /// Reads a calibration file and checks it against the configuration.
 pub fn load(path: &Path, numerology: &OfdmNumerology) -> Result<CalibrationTable, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("calibration file {}: {e}", path.display()))?;
+    let bytes = rascene_proto::files::read_bounded(path, MAX_CALIBRATION_FILE_BYTES)
+        .map_err(|e| format!("calibration file {}: {e}", path.display()))?;
     let table = CalibrationTable::from_bytes(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
     table.check_matches(numerology, PAIRS).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(table)

@@ -163,7 +163,7 @@ impl DaemonConfig {
     }
 
     pub fn from_path(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
+        let text = rascene_proto::files::read_text(path)
             .map_err(|e| ConfigError::invalid(path.display().to_string(), format!("cannot read: {e}")))?;
         Self::from_toml_str(&text).map_err(|e| match e {
             ConfigError::Invalid { key, reason } if key == "config" => {

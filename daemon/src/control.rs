@@ -463,7 +463,15 @@ async fn serve_connection(stream: UnixStream, handle: ControlHandle, idle: Durat
         if line.trim().is_empty() {
             continue;
         }
-        let reply = handle.execute(&line);
+        // Off the I/O runtime: `reload_calibration` reads a file, and the runtime also serves the
+        // payload ingest and the other control clients.
+        let reply = {
+            let handle = handle.clone();
+            match tokio::task::spawn_blocking(move || handle.execute(&line)).await {
+                Ok(reply) => reply,
+                Err(e) => Reply::error(format!("the command failed: {e}")),
+            }
+        };
         // A client that does not read its replies is closed too.
         if !matches!(tokio::time::timeout(idle, write_reply(&mut write, &reply)).await, Ok(Ok(()))) {
             return;

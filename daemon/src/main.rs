@@ -300,7 +300,16 @@ fn run(cli: Cli) -> Result<(), String> {
 
 /// `--check-config`: everything the daemon would check before touching the board.
 fn check_config(path: &std::path::Path, sim: bool, scene: Option<&std::path::Path>) -> Result<(), String> {
-    let config = DaemonConfig::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    // DaemonConfig::from_path names the file in its errors.
+    let config = DaemonConfig::from_path(path).map_err(|e| e.to_string())?;
+    // Written at once at the end: a reader that goes away early (`| head`) is not an error.
+    let mut report = String::new();
+    macro_rules! say {
+        ($($line:tt)*) => {{
+            report.push_str(&format!($($line)*));
+            report.push('\n');
+        }};
+    }
     let n = &config.numerology;
     let calibration = match &config.sensing.calibration_file {
         Some(file) => {
@@ -319,8 +328,8 @@ fn check_config(path: &std::path::Path, sim: bool, scene: Option<&std::path::Pat
         (r.tx_power_dbm, r.element_gain_dbi, "[regulatory]")
     };
     let half = n.occupied_bandwidth_hz() / 2.0;
-    println!("{}: valid", path.display());
-    println!(
+    say!("{}: valid", path.display());
+    say!(
         "  carrier {:.3} GHz, occupying {:.3} to {:.3} GHz inside {:.1} to {:.1} GHz",
         n.carrier_hz / 1e9,
         (n.carrier_hz - half) / 1e9,
@@ -328,18 +337,20 @@ fn check_config(path: &std::path::Path, sim: bool, scene: Option<&std::path::Pat
         r.band_hz[0] / 1e9,
         r.band_hz[1] / 1e9
     );
-    println!(
+    say!(
         "  worst-case EIRP {:.1} dBm of {radio} (limit {:.1} dBm)",
         rascened::regulatory::worst_case_eirp_dbm(power, gain),
         r.max_eirp_dbm
     );
-    println!(
+    say!(
         "  {:?} schedule, {} symbols per frame at {} frames/s, calibration {calibration}",
-        config.sensing.schedule, n.symbols_per_frame, n.frame_rate_hz
+        config.sensing.schedule,
+        n.symbols_per_frame,
+        n.frame_rate_hz
     );
     let p = &config.payload;
     if p.enabled {
-        println!(
+        say!(
             "  payload: {:?}, socket {}, UDP {}, beam {:.1} deg / {:.1} deg{}",
             p.modulation,
             p.unix_socket_path.display(),
@@ -349,10 +360,13 @@ fn check_config(path: &std::path::Path, sim: bool, scene: Option<&std::path::Pat
             if p.sensing_symbols { ", in the sensing symbols too" } else { "" }
         );
     } else {
-        println!("  payload: off");
+        say!("  payload: off");
     }
-    println!("  services under {}/", config.publish.service_prefix);
-    Ok(())
+    say!("  services under {}/", config.publish.service_prefix);
+    match std::io::Write::write_all(&mut std::io::stdout().lock(), report.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(format!("cannot write the report: {e}")),
+        _ => Ok(()),
+    }
 }
 
 /// Tells systemd (Type=notify) about the daemon's state; nothing without NOTIFY_SOCKET.

@@ -307,11 +307,7 @@ fn sample_clutter(surfaces: &[Surface], spacing_m: f64, seed: u64) -> Vec<Clutte
     rng.set_stream(CLUTTER_STREAM);
     let mut samples = Vec::new();
     for (w, s) in surfaces.iter().enumerate() {
-        let Some([a, b]) = s.half_extent_m else { continue };
-        if s.roughness <= 0.0 || s.frame != SurfaceFrame::World {
-            continue;
-        }
-        let (nu, nv) = ((2.0 * a / spacing_m).ceil() as usize, (2.0 * b / spacing_m).ceil() as usize);
+        let (Some((nu, nv)), Some([a, b])) = (s.clutter_grid(spacing_m), s.half_extent_m) else { continue };
         let (du, dv) = (2.0 * a / nu as f64, 2.0 * b / nv as f64);
         for i in 0..nu {
             for j in 0..nv {

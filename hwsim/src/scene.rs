@@ -78,6 +78,9 @@ pub const ROUGHNESS_RANGE: (f64, f64) = (0.0, 1.0);
 pub const CLUTTER_SPACING_M_RANGE: (f64, f64) = (0.02, 1.0);
 /// Roughness of a surface with a material when the scene gives none.
 pub const DEFAULT_ROUGHNESS: f64 = 0.2;
+/// The most diffuse-clutter scatterers a scene may need (`scenes/office.toml` needs 17 838;
+/// each costs memory and time for every Tx/Rx pair of every frame).
+pub const MAX_CLUTTER_SCATTERERS: u64 = 250_000;
 /// Spacing of the diffuse-clutter scatterers when the scene gives none, m.
 pub const DEFAULT_CLUTTER_SPACING_M: f64 = 0.1;
 
@@ -292,6 +295,17 @@ pub struct Surface {
 }
 
 impl Surface {
+    /// The diffuse-clutter scatterers of this surface at `spacing_m`: cells along u and v, each
+    /// no larger than the spacing; `None` for a surface without clutter (unbounded, smooth, or
+    /// carried with the sensor).
+    pub fn clutter_grid(&self, spacing_m: f64) -> Option<(usize, usize)> {
+        let [a, b] = self.half_extent_m?;
+        if self.roughness <= 0.0 || self.frame != SurfaceFrame::World {
+            return None;
+        }
+        Some(((2.0 * a / spacing_m).ceil() as usize, (2.0 * b / spacing_m).ceil() as usize))
+    }
+
     /// The unit normal and in-plane axes of a `[[plane]]`:  `u = normalize(z x n)` (`x` for a horizontal plane), `v = n x u`.
     pub fn default_axes(normal: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
         let normal = normal.normalize();
@@ -435,7 +449,8 @@ impl Scene {
     }
 
     pub fn from_path(p: &Path) -> Result<Scene, SceneError> {
-        let text = std::fs::read_to_string(p).map_err(|source| SceneError::Io { path: p.to_path_buf(), source })?;
+        let text =
+            rascene_proto::files::read_text(p).map_err(|source| SceneError::Io { path: p.to_path_buf(), source })?;
         Scene::from_toml_str(&text).map_err(|e| SceneError::InFile { path: p.to_path_buf(), source: Box::new(e) })
     }
 
@@ -666,8 +681,41 @@ impl Scene {
             CLUTTER_SPACING_M_RANGE.1,
             "m",
         )?;
+        if self.clutter.enabled {
+            self.check_clutter_cost()?;
+        }
         if let Some(trajectory) = &self.trajectory {
             trajectory.validate()?;
+        }
+        Ok(())
+    }
+}
+
+impl Scene {
+    /// The simulation holds every clutter scatterer for every Tx/Rx pair: a scene whose rough
+    /// surfaces need more than [`MAX_CLUTTER_SCATTERERS`] is refused in validation, with the
+    /// spacing that fits, rather than failing on the allocation when the board starts.
+    fn check_clutter_cost(&self) -> Result<(), ConfigError> {
+        let spacing = self.clutter.spacing_m;
+        let (mut scatterers, mut area_m2) = (0u64, 0.0);
+        for s in self.surfaces() {
+            if let (Some((nu, nv)), Some([a, b])) = (s.clutter_grid(spacing), s.half_extent_m) {
+                scatterers += nu as u64 * nv as u64;
+                area_m2 += 4.0 * a * b;
+            }
+        }
+        if scatterers > MAX_CLUTTER_SCATTERERS {
+            let fitting = (area_m2 / MAX_CLUTTER_SCATTERERS as f64).sqrt();
+            return Err(ConfigError::out_of_range(
+                "clutter.spacing_m",
+                format!("{spacing}"),
+                format!(
+                    "a spacing at which the scene's rough surfaces ({area_m2:.0} m^2) take at most \
+                     {MAX_CLUTTER_SCATTERERS} clutter scatterers: at least {:.2} m here (this one needs {scatterers}), \
+                     or roughness = 0 on the largest surfaces, or [clutter] enabled = false",
+                    (fitting * 100.0).ceil() / 100.0
+                ),
+            ));
         }
         Ok(())
     }
@@ -720,6 +768,35 @@ pub(crate) fn check_position(key: &str, p: [f64; 3]) -> Result<(), ConfigError> 
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_scene_whose_clutter_would_not_fit_is_refused_with_the_spacing_that_does() {
+        let scatterers = |scene: &Scene| -> u64 {
+            scene
+                .surfaces()
+                .iter()
+                .filter_map(|s| s.clutter_grid(scene.clutter.spacing_m))
+                .map(|(nu, nv)| (nu * nv) as u64)
+                .sum()
+        };
+        let office = Scene::from_path(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/office.toml")).unwrap();
+        let office_cost = scatterers(&office);
+        eprintln!("scenes/office.toml: {office_cost} clutter scatterers");
+        assert!((1_000..MAX_CLUTTER_SCATTERERS / 4).contains(&office_cost), "the office needs {office_cost}");
+        // 120 x 120 x 10 m at 0.02 m: 84 million scatterers, some 1.6 GB when the board starts.
+        let hall = "[[room]]\nmin_m = [-60.0, -60.0, -5.0]\nmax_m = [60.0, 60.0, 5.0]\nmaterial = \"concrete\"\n\
+                    [clutter]\nspacing_m = 0.02\n";
+        let e = Scene::from_toml_str(hall).unwrap_err().to_string();
+        assert!(
+            e.contains("clutter.spacing_m") && e.contains("at most 250000") && e.contains("at least 0.37 m"),
+            "{e}"
+        );
+        let fitting = hall.replace("0.02", "0.37");
+        let scene = Scene::from_toml_str(&fitting).unwrap();
+        assert!(scatterers(&scene) <= MAX_CLUTTER_SCATTERERS, "{}", scatterers(&scene));
+        let off = hall.to_string() + "enabled = false\n";
+        Scene::from_toml_str(&off).unwrap();
+    }
     use super::*;
 
     #[test]

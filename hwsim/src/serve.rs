@@ -200,7 +200,8 @@ pub struct ServeFileConfig {
 
 impl ServeFileConfig {
     pub fn from_path(path: &Path) -> Result<ServeFileConfig, ServeError> {
-        let text = fs::read_to_string(path).map_err(|source| ServeError::io("read the configuration", path, source))?;
+        let text = rascene_proto::files::read_text(path)
+            .map_err(|source| ServeError::io("read the configuration", path, source))?;
         let config: ServeFileConfig = toml::from_str(&text)
             .map_err(|e| ServeError::Config { path: path.to_path_buf(), reason: e.to_string() })?;
         config.rf.validate().map_err(|e| ServeError::Config { path: path.to_path_buf(), reason: e.to_string() })?;

@@ -24,6 +24,7 @@
 pub mod calibration;
 pub mod cir;
 pub mod error;
+pub mod files;
 pub mod geometry;
 pub mod layout;
 pub mod modulation;

@@ -108,3 +108,24 @@ fn a_runtime_directory_others_can_write_is_refused() {
         );
     }
 }
+
+/// A file that never ends (`/dev/zero`) is refused after a bounded read, and a reader that stops
+/// early (`| head -1`) is not an error of the report.
+#[test]
+fn an_endless_file_is_refused_and_a_closed_pipe_is_no_error() {
+    let (ok, text) = check(&[], Path::new("/dev/zero"));
+    assert!(!ok && text.contains("/dev/zero: cannot read: longer than 4194304 bytes"), "{text}");
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/rascened.toml");
+    let mut child = Command::new(binary("rascened"))
+        .arg("--check-config")
+        .arg(&example)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("rascened runs");
+    // The reader goes away before the report is written.
+    drop(child.stdout.take());
+    let output = child.wait_with_output().expect("rascened ends");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success() && !stderr.contains("panicked"), "{:?}: {stderr}", output.status);
+}
