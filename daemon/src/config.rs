@@ -156,8 +156,16 @@ impl DaemonConfig {
     }
 
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let config: DaemonConfig = toml::from_str(text)
-            .map_err(|e| ConfigError::invalid("config", e.message().to_string() + &span_hint(text, e.span())))?;
+        let config: DaemonConfig = serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+            let key = e.path().to_string();
+            let e = e.into_inner();
+            let reason = truncate_echo(e.message()) + &span_hint(text, e.span());
+            // "." is the document itself: a syntax error, or an unknown section.
+            match key.as_str() {
+                "." => ConfigError::invalid("config", reason),
+                _ => ConfigError::invalid(key, reason),
+            }
+        })?;
         config.validate()?;
         Ok(config)
     }
@@ -165,11 +173,14 @@ impl DaemonConfig {
     pub fn from_path(path: &Path) -> Result<Self, ConfigError> {
         let text = rascene_proto::files::read_text(path)
             .map_err(|e| ConfigError::invalid(path.display().to_string(), format!("cannot read: {e}")))?;
+        // Every error names the file once, then the key.
+        let file = path.display().to_string();
         Self::from_toml_str(&text).map_err(|e| match e {
-            ConfigError::Invalid { key, reason } if key == "config" => {
-                ConfigError::invalid(path.display().to_string(), reason)
+            ConfigError::Invalid { key, reason } if key == "config" => ConfigError::invalid(file, reason),
+            ConfigError::Invalid { key, reason } => ConfigError::invalid(format!("{file}: {key}"), reason),
+            ConfigError::OutOfRange { key, value, accepted } => {
+                ConfigError::out_of_range(format!("{file}: {key}"), value, accepted)
             }
-            other => other,
         })
     }
 
@@ -245,6 +256,16 @@ impl DaemonConfig {
 }
 
 /// " (line L, column C)" for a TOML error span.
+/// A parser message with any echoed value cut to a readable length (a 1 MB string value is not
+/// repeated back whole).
+fn truncate_echo(message: &str) -> String {
+    const MAX_CHARS: usize = 200;
+    match message.char_indices().nth(MAX_CHARS) {
+        Some((cut, _)) => format!("{}... ({} characters)", &message[..cut], message.chars().count()),
+        None => message.to_string(),
+    }
+}
+
 fn span_hint(text: &str, span: Option<std::ops::Range<usize>>) -> String {
     let Some(span) = span else { return String::new() };
     let before = &text[..span.start.min(text.len())];

@@ -129,3 +129,23 @@ fn an_endless_file_is_refused_and_a_closed_pipe_is_no_error() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success() && !stderr.contains("panicked"), "{:?}: {stderr}", output.status);
 }
+
+/// A value of the wrong type names its dotted key, and the file once; a long echoed value is cut.
+#[test]
+fn type_errors_name_the_dotted_key_and_the_file_once() {
+    let scratch = ScratchDir::new("check-config-types");
+    let file = write(&scratch, "c7.toml", "[numerology]\nframe_rate_hz = \"x\"\n");
+    let (ok, text) = check(&[], &file);
+    let path = file.display().to_string();
+    assert!(!ok && text.contains(&format!("{path}: numerology.frame_rate_hz: invalid type: string \"x\"")), "{text}");
+    assert_eq!(text.matches(&path).count(), 1, "{text}");
+    let long = "y".repeat(100_000);
+    let file = write(
+        &scratch,
+        "long.toml",
+        &format!("[publish]\nservice_prefix = 7\n[sim]\nscene = \"{long}\"\nnosuch = 1\n"),
+    );
+    let (ok, text) = check(&[], &file);
+    assert!(!ok && text.contains("publish.service_prefix: invalid type: integer `7`"), "{text}");
+    assert!(text.len() < 2000, "{} bytes of error", text.len());
+}

@@ -221,7 +221,7 @@ fn replay(prefix: &str, command: &Command) -> Result<(), String> {
         (false, _) => None,
         (true, config) => Some(Reprocess {
             config: match config {
-                Some(path) => Some(DaemonConfig::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?),
+                Some(path) => Some(DaemonConfig::from_path(path).map_err(|e| e.to_string())?),
                 None => None,
             },
             calibration: match calibration {
