@@ -156,3 +156,39 @@ fn two_simulations_with_udp_ingest_run_side_by_side() {
         assert!(log.contains("udp=127.0.0.1:") && !log.contains("udp=127.0.0.1:47800"), "daemon {i}: {log}");
     }
 }
+
+/// A control client that sends half a request line and nothing more is answered with the key
+/// that closes it and closed after `idle_timeout_s`; a prompt client on the same daemon is not.
+#[test]
+fn a_partial_control_line_is_closed_after_the_idle_timeout() {
+    use std::io::{Read, Write};
+    let scratch = ScratchDir::new("idle-control");
+    let socket = scratch.path().join("control.sock");
+    let config = scratch.path().join("rascened.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[payload]\nenabled = false\n[control]\nsocket_path = {:?}\nidle_timeout_s = 0.5\n",
+            socket.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let prefix = unique_prefix("idle-control");
+    let mut daemon = DaemonProcess::start(scratch.path(), "rascened.log", &config, &prefix, &["--sim"]);
+    wait_for_radio_frame_service(&prefix, STARTUP_TIMEOUT, &mut daemon);
+    // Before the connection exists: the daemon's timeout cannot have started earlier.
+    let started = std::time::Instant::now();
+    let mut partial = std::os::unix::net::UnixStream::connect(&socket).expect("the control socket");
+    partial.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    partial.write_all(b"{\"command\": \"sta").unwrap();
+    let mut reply = String::new();
+    partial.read_to_string(&mut reply).expect("the daemon closes the connection");
+    assert!(
+        reply.contains("\"ok\":false") && reply.contains("control.idle_timeout_s"),
+        "{reply:?} after {:?}",
+        started.elapsed()
+    );
+    assert!(started.elapsed() >= Duration::from_millis(500), "closed before the timeout: {:?}", started.elapsed());
+    let (ok, text) = rascene_status(&socket);
+    assert!(ok && text.contains("frames/s"), "{text}");
+}
