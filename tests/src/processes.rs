@@ -216,7 +216,7 @@ impl DaemonProcess {
     }
 
     /// [`DaemonProcess::start`] with at most `limit` open file descriptors (RLIMIT_NOFILE, as
-    /// systemd's `LimitNOFILE=` sets it), through the shell's `ulimit -n`.
+    /// systemd's `LimitNOFILE=` sets it; or the hard limit when lower), through `ulimit -n`.
     pub fn start_with_descriptor_limit(
         scratch: &Path,
         log_name: &str,
@@ -226,7 +226,8 @@ impl DaemonProcess {
         limit: u32,
     ) -> DaemonProcess {
         let mut shell = Command::new("sh");
-        shell.arg("-c").arg(format!("ulimit -n {limit} && exec \"$0\" \"$@\"")).arg(binary("rascened"));
+        // Where the hard limit is lower still, the lower one holds: stricter, not an error.
+        shell.arg("-c").arg(format!("ulimit -n {limit} 2>/dev/null; exec \"$0\" \"$@\"")).arg(binary("rascened"));
         Self::spawn(shell, scratch, log_name, config, prefix, args)
     }
 

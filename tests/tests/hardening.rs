@@ -27,15 +27,27 @@ const DESCRIPTOR_LIMIT: u32 = 1024;
 
 /// Opens `count` connections to a Unix socket, every other one with half a request line, prints
 /// how many it holds, and keeps them until its stdin closes.
+///
+/// The daemon closes the oldest connections as new ones come: a send on one it already closed
+/// fails (EPIPE), and the flooder keeps the socket regardless, as an attacker would.
 const FLOODER: &str = r#"
-import socket, sys
+import socket, sys, time
 path, count = sys.argv[1], int(sys.argv[2])
 held = []
 for i in range(count):
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    s.connect(path)
+    for attempt in range(50):
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            s.connect(path)
+            break
+        except OSError:
+            s.close()
+            time.sleep(0.01)
     if i % 2:
-        s.send(b'{"command": "sta')
+        try:
+            s.send(b'{"command": "sta')
+        except OSError:
+            pass
     held.append(s)
 print(len(held), flush=True)
 sys.stdin.read()
@@ -52,6 +64,7 @@ impl Flooder {
             .arg(CONNECTIONS_PER_FLOODER.to_string())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
             .spawn()
             .expect("python3 runs");
         Flooder(child)
@@ -61,7 +74,11 @@ impl Flooder {
     fn wait_connected(&mut self) {
         let mut line = String::new();
         BufReader::new(self.0.stdout.as_mut().expect("piped")).read_line(&mut line).expect("the flooder's count");
-        assert_eq!(line.trim(), CONNECTIONS_PER_FLOODER.to_string(), "every connection opened");
+        if line.trim() != CONNECTIONS_PER_FLOODER.to_string() {
+            let mut error = String::new();
+            let _ = std::io::Read::read_to_string(self.0.stderr.as_mut().expect("piped"), &mut error);
+            panic!("the flooder held {line:?} connections, not {CONNECTIONS_PER_FLOODER}: {error}");
+        }
     }
 }
 
