@@ -299,9 +299,17 @@ fn payload_in_the_sensing_symbols_reaches_a_near_peer_and_the_radar_still_sees_i
             }
         })
     };
+    // A Tx DMA fault costs a payload frame only when the armed burst carried payload, which the
+    // sender's pacing does not guarantee at any one instant: fault again (a frame apart) until
+    // one did, at most 10 times.
     std::thread::sleep(Duration::from_millis(500));
-    board.inject(Fault::TxDmaError { error: DmaError::Slave });
-    std::thread::sleep(Duration::from_millis(500));
+    for _ in 0..10 {
+        board.inject(Fault::TxDmaError { error: DmaError::Slave });
+        std::thread::sleep(Duration::from_millis(200));
+        if daemon.payload_status().is_some_and(|(_, tx)| tx.sensing_frames_not_aired >= 1) {
+            break;
+        }
+    }
     board.inject(Fault::CommDmaError { error: DmaError::Decode, after_symbols: 11 });
     sender.join().unwrap();
     wait_for_file_bytes(&peer_output, expected_file_bytes(&packets), Duration::from_secs(300), || {
