@@ -19,9 +19,10 @@
 //! the connection goes on. A line longer than 4096 bytes closes the connection.
 //!
 //! At most `max_connections` (16) connections are open at once: one more closes the oldest, so
-//! a newcomer is always served, however many connections another client holds. A connection that sends no complete line, or does not take its reply, within
-//! `idle_timeout_s` (10 s) gets an error reply naming the key and is closed: idle clients and
-//! partial lines cannot hold the daemon's descriptors.
+//! a newcomer is always served, however many connections another client holds. A connection
+//! that sends no complete line, or does not take its reply, within `idle_timeout_s` (10 s) gets
+//! an error reply naming the key and is closed: idle clients and partial lines cannot hold the
+//! daemon's descriptors.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
@@ -479,14 +480,10 @@ async fn serve_connection(stream: UnixStream, handle: ControlHandle, idle: Durat
     }
 }
 
-fn reply_line(reply: &Reply) -> String {
+async fn write_reply(write: &mut tokio::net::unix::OwnedWriteHalf, reply: &Reply) -> std::io::Result<()> {
     let mut text = serde_json::to_string(reply).expect("replies serialise");
     text.push('\n');
-    text
-}
-
-async fn write_reply(write: &mut tokio::net::unix::OwnedWriteHalf, reply: &Reply) -> std::io::Result<()> {
-    write.write_all(reply_line(reply).as_bytes()).await
+    write.write_all(text.as_bytes()).await
 }
 
 /// A reader that fails a line longer than [`MAX_REQUEST_BYTES`] instead of buffering it.

@@ -400,7 +400,7 @@ impl Daemon {
             .map_err(|_| DaemonError::ThreadDied("payload Tx"))?;
         info!(
             unix = %ingest.unix_socket_path().display(),
-            udp = %ingest.udp_local_addr().map_or("off".to_string(), |a| a.to_string()),
+            udp = %ingest.udp_label(),
             modulation = ?p.modulation,
             beam_azimuth_deg = p.beam_azimuth_deg,
             beam_elevation_deg = p.beam_elevation_deg,

@@ -55,8 +55,8 @@ pub fn bind(path: &Path, mode: u32, key: &str) -> Result<(std::os::unix::net::Un
         let meta =
             std::fs::metadata(dir).map_err(|e| format!("cannot inspect the directory {}: {e}", dir.display()))?;
         // Anyone could replace our socket there (or put theirs first), and clients would talk to
-        // them: a sticky directory such as /tmp only lets owners remove their files.
-        if meta.mode() & 0o002 != 0 && meta.mode() & 0o1000 == 0 {
+        // them.
+        if writable_by_anyone(&meta) {
             return Err(format!(
                 "the directory {} is writable by anyone (mode {:o}): use one of the service's own",
                 dir.display(),
@@ -133,6 +133,12 @@ pub fn check_private_dir(dir: &Path) -> Result<(), String> {
     Ok(())
 }
 
+/// A directory in which anyone may replace anyone's files: writable by others and not sticky (a
+/// sticky one such as /tmp only lets owners remove their files).
+fn writable_by_anyone(dir: &std::fs::Metadata) -> bool {
+    dir.mode() & 0o002 != 0 && dir.mode() & 0o1000 == 0
+}
+
 /// The uid at the other end of a connected Unix socket (SO_PEERCRED).
 pub fn peer_uid(stream: &std::os::unix::net::UnixStream) -> io::Result<u32> {
     let credentials = nix::sys::socket::getsockopt(stream, nix::sys::socket::sockopt::PeerCredentials)?;
@@ -157,7 +163,7 @@ pub fn check_server(stream: &std::os::unix::net::UnixStream, socket: &Path) -> R
             meta.uid()
         ));
     }
-    if meta.mode() & 0o002 != 0 && meta.mode() & 0o1000 == 0 {
+    if writable_by_anyone(&meta) {
         return Err(format!(
             "{}: {} is writable by anyone (mode {:o}): anyone could have put this socket there, refusing to talk to it",
             socket.display(),

@@ -418,11 +418,9 @@ async fn supervise(daemon: &Daemon, prefix: &str) {
                     (Some(from), Some(to)) => to.frames_per_board_s_since(&from).unwrap_or(0.0),
                     _ => 0.0,
                 };
-                let published_since_last_tick =
-                    snapshot.last_published.is_some() && snapshot.last_published != last_mark;
-                if snapshot.last_published.is_some() {
-                    last_mark = snapshot.last_published;
-                }
+                // Once set, the latest mark never goes back to none.
+                let published_since_last_tick = snapshot.last_published.is_some_and(|m| Some(m) != last_mark);
+                last_mark = snapshot.last_published;
                 daemon.stats().set_frames_per_s(rate);
                 let line = match daemon.payload_status() {
                     Some((ingest, tx)) => format!("{} | {ingest} | {tx}", snapshot.status_line(rate)),

@@ -68,8 +68,7 @@ impl Default for LatencyRing {
     }
 }
 
-/// The latest published frame: how many had been published with it, and its frame start in board
-/// time. Two marks give a publish rate in board time, which a loaded host cannot skew: the
+/// A published frame: how many had been published with it, and its frame start in board time. Two marks give a publish rate in board time, which a loaded host cannot skew: the
 /// publisher may run late, the board's timestamps do not.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PublishMark {

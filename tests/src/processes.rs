@@ -288,6 +288,23 @@ impl DaemonProcess {
     }
 }
 
+/// `rascened --sim` without the payload stream, its control socket at `<scratch>/control.sock`
+/// with `control_keys` added to `[control]`; returns once `<prefix>/radio_frame` exists, with the
+/// daemon, its prefix and the socket's path.
+pub fn start_sim_with_control(scratch: &Path, test: &str, control_keys: &str) -> (DaemonProcess, String, PathBuf) {
+    let socket = scratch.join("control.sock");
+    let config = scratch.join("rascened.toml");
+    std::fs::write(
+        &config,
+        format!("[payload]\nenabled = false\n[control]\nsocket_path = {:?}\n{control_keys}", socket.to_str().unwrap()),
+    )
+    .expect("the daemon's configuration");
+    let prefix = crate::unique_prefix(test);
+    let mut daemon = DaemonProcess::start(scratch, "rascened.log", &config, &prefix, &["--sim"]);
+    wait_for_radio_frame_service(&prefix, Duration::from_secs(60), &mut daemon);
+    (daemon, prefix, socket)
+}
+
 impl Drop for DaemonProcess {
     fn drop(&mut self) {
         if self.is_running() {

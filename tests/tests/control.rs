@@ -10,8 +10,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use rascene_proto::radio_frame::{FLAGS_NOT_A_MEASUREMENT, FLAG_RF_OFF};
-use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProcess, ScratchDir};
-use rascene_tests::{unique_prefix, FrameSubscriber};
+use rascene_tests::processes::{binary, start_sim_with_control, ScratchDir};
+use rascene_tests::FrameSubscriber;
 use rascened::control::{Reply, StatusReport};
 
 fn rascene(socket: &Path, args: &[&str]) -> (bool, String, String) {
@@ -40,16 +40,7 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
 #[test]
 fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     let scratch = ScratchDir::new("control");
-    let socket = scratch.path().join("control.sock");
-    let config = scratch.path().join("rascened.toml");
-    std::fs::write(
-        &config,
-        format!("[payload]\nenabled = false\n[control]\nsocket_path = {:?}\n", socket.to_str().unwrap()),
-    )
-    .unwrap();
-    let prefix = unique_prefix("control");
-    let mut daemon = DaemonProcess::start(scratch.path(), "rascened.log", &config, &prefix, &["--sim"]);
-    wait_for_radio_frame_service(&prefix, Duration::from_secs(60), &mut daemon);
+    let (mut daemon, prefix, socket) = start_sim_with_control(scratch.path(), "control", "");
     wait_until("the control socket", Duration::from_secs(10), || socket.exists());
     wait_until("a first frames/s figure", Duration::from_secs(10), || status(&socket).frames_per_s > 0.0);
     wait_until("the temperature", Duration::from_secs(10), || status(&socket).temperature_c.is_some());

@@ -11,7 +11,9 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProcess, HwsimServe, ScratchDir};
+use rascene_tests::processes::{
+    binary, start_sim_with_control, wait_for_radio_frame_service, DaemonProcess, HwsimServe, ScratchDir,
+};
 use rascene_tests::{receive_status, unique_prefix};
 
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
@@ -180,19 +182,7 @@ fn two_simulations_with_udp_ingest_run_side_by_side() {
 fn a_partial_control_line_is_closed_after_the_idle_timeout() {
     use std::io::{Read, Write};
     let scratch = ScratchDir::new("idle-control");
-    let socket = scratch.path().join("control.sock");
-    let config = scratch.path().join("rascened.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[payload]\nenabled = false\n[control]\nsocket_path = {:?}\nidle_timeout_s = 0.5\n",
-            socket.to_str().unwrap()
-        ),
-    )
-    .unwrap();
-    let prefix = unique_prefix("idle-control");
-    let mut daemon = DaemonProcess::start(scratch.path(), "rascened.log", &config, &prefix, &["--sim"]);
-    wait_for_radio_frame_service(&prefix, STARTUP_TIMEOUT, &mut daemon);
+    let (_daemon, _, socket) = start_sim_with_control(scratch.path(), "idle-control", "idle_timeout_s = 0.5\n");
     // Before the connection exists: the daemon's timeout cannot have started earlier.
     let started = std::time::Instant::now();
     let mut partial = std::os::unix::net::UnixStream::connect(&socket).expect("the control socket");

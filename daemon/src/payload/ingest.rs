@@ -123,7 +123,7 @@ impl Ingest {
         }
         info!(
             unix = %config.unix_socket_path.display(),
-            udp = %ingest.udp_addr.map_or("off".to_string(), |a| a.to_string()),
+            udp = %ingest.udp_label(),
             max_packet_bytes = config.max_packet_bytes,
             queue_packets = config.queue_packets,
             "payload ingest listening"
@@ -135,6 +135,11 @@ impl Ingest {
     /// `udp_enabled` is off.
     pub fn udp_local_addr(&self) -> Option<SocketAddr> {
         self.udp_addr
+    }
+
+    /// The UDP address, or "off", for logs.
+    pub fn udp_label(&self) -> String {
+        self.udp_addr.map_or("off".to_string(), |a| a.to_string())
     }
 
     pub fn unix_socket_path(&self) -> &Path {

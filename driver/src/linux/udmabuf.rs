@@ -75,7 +75,6 @@ pub struct UdmaBuffer {
     node: PathBuf,
     phys_addr: u64,
     size: usize,
-    dma_coherent: bool,
     direction: DmaDirection,
     sync: Option<SyncAttributes>,
     cache_syncs: u64,
@@ -140,7 +139,6 @@ impl UdmaBuffer {
             node,
             phys_addr,
             size,
-            dma_coherent,
             direction,
             sync,
             cache_syncs: 0,
@@ -171,7 +169,7 @@ impl UdmaBuffer {
     }
 
     pub fn is_dma_coherent(&self) -> bool {
-        self.dma_coherent
+        self.sync.is_none()
     }
 
     pub fn direction(&self) -> DmaDirection {
