@@ -1,6 +1,7 @@
 //! `rascened`: the Rascene real-time sensing daemon, as a library so that tests and tools can
 //! run it in-process. The binary is `src/main.rs`.
 
+pub mod args;
 pub mod bringup;
 pub mod calibration;
 pub mod config;
@@ -21,3 +22,4 @@ pub mod regulatory;
 pub mod sim;
 pub mod sim_backend;
 pub mod stats;
+pub mod version;

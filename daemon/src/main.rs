@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use clap::Parser;
 use rascene_proto::status::{DaemonStatus, STATUS_SERVICE};
+use rascened::args::integer;
 use rascened::calibration::{self, CalibrationStep};
 use rascened::config::{DaemonConfig, SimPacing};
 use rascened::daemon::{Daemon, RunLimits};
@@ -17,7 +18,7 @@ use tracing::{error, info};
 /// Rascene real-time sensing daemon: CIR extraction and beamforming at the frame rate,
 /// radio frames published zero-copy over iceoryx2 (`<prefix>/radio_frame`).
 #[derive(Parser, Debug)]
-#[command(name = "rascened", version, about)]
+#[command(name = "rascened", version = rascened::version::long())]
 struct Cli {
     /// Run on the built-in simulated board instead of the hardware (`[linux]` in the config).
     #[arg(long, global = true)]
@@ -26,7 +27,7 @@ struct Cli {
     #[arg(long, value_name = "FILE", requires = "sim", global = true)]
     scene: Option<PathBuf>,
     /// Stop with exit status 0 after N published frames.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", allow_negative_numbers = true, value_parser = |s: &str| integer::<u64>(s, 1..=u64::MAX as i128))]
     frames: Option<u64>,
     /// Configuration file (TOML); see deploy/rascened.toml for every key.
     #[arg(long, value_name = "FILE", global = true)]
@@ -72,7 +73,7 @@ enum Command {
         #[command(subcommand)]
         step: CalibrateStep,
         /// Frames to average.
-        #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=100_000), global = true)]
+        #[arg(long, default_value_t = 50, allow_negative_numbers = true, value_parser = |s: &str| integer::<u32>(s, 1..=100_000), global = true)]
         calibration_frames: u32,
     },
 }
@@ -84,14 +85,14 @@ enum BringupCheck {
     /// Tx/Rx pair's leakage path against the noise (RF on for the capture only).
     Board {
         /// Frames to average for the leakage check, each with RF off and on.
-        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+        #[arg(long, default_value_t = 10, allow_negative_numbers = true, value_parser = |s: &str| integer::<u32>(s, 1..=10_000))]
         frames: u32,
     },
     /// Runs the daemon for a while and checks frame rate, drops, faults, RF, latency and
     /// temperature.
     Soak {
         /// How long, seconds.
-        #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u64).range(1..=86_400))]
+        #[arg(long, default_value_t = 60, allow_negative_numbers = true, value_parser = |s: &str| integer::<u64>(s, 1..=86_400))]
         seconds: u64,
     },
 }
@@ -109,7 +110,7 @@ enum CalibrateStep {
     /// earlier `background` step removed.
     Reflector {
         /// The reflector's phase centre (a trihedral's apex), sensor frame, m: x,y,z.
-        #[arg(long, value_name = "X,Y,Z", value_parser = parse_position)]
+        #[arg(long, value_name = "X,Y,Z", allow_negative_numbers = true, value_parser = parse_position)]
         position: [f64; 3],
         /// The calibration file of the background step (its background is kept).
         #[arg(long, value_name = "FILE")]

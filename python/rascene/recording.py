@@ -55,6 +55,7 @@ CALIBRATION_MAGIC = 0x5253434C  # ASCII "RSCL"
 CONFIG_MAGIC = 0x52534346  # ASCII "RSCF"
 
 _INSTALL_HINT = "pip install 'rascene[recording]'"
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 class Kind(enum.StrEnum):
@@ -388,7 +389,9 @@ class Recording:
         self.path = os.fspath(path)
         self._file: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 (closed by close())
         try:
-            self._reader: McapReader = make_reader(self._file)
+            self._refuse_unfinished()
+            # Every chunk's CRC is checked as it is read: a damaged chunk raises, never yields.
+            self._reader: McapReader = make_reader(self._file, validate_crcs=True)
             header = self._reader.get_header()
             self.profile: str = header.profile
             self.library: str = header.library
@@ -418,6 +421,23 @@ class Recording:
                 kind=kind,
             )
         self._layouts: dict[str, MessageLayout] = {}
+
+    def _refuse_unfinished(self) -> None:
+        size = os.fstat(self._file.fileno()).st_size
+        self._file.seek(max(0, size - len(_MCAP_MAGIC)))
+        if size < 2 * len(_MCAP_MAGIC) or self._file.read() != _MCAP_MAGIC:
+            raise RecordingError(
+                f"{self.path}: not finished ({size} bytes, no MCAP footer: the recorder was killed "
+                f"or the disk filled); `rascene recover {self.path} -o FIXED.mcap` writes a "
+                "well-formed copy of every complete chunk"
+            )
+        self._file.seek(0)
+
+    def _damaged(self, error: Exception) -> RecordingError:
+        return RecordingError(
+            f"{self.path}: damaged ({type(error).__name__}: {error}); `rascene recover "
+            f"{self.path} -o FIXED.mcap` writes a copy without the damaged chunks"
+        )
 
     def _read_summary(
         self,
@@ -526,8 +546,10 @@ class Recording:
         def generate() -> Iterator[RecordedMessage]:
             if not selected:
                 return
-            for _, mcap_channel, message in self._reader.iter_messages(
-                topics=[channel.topic for channel in selected], log_time_order=log_time_order
+            for _, mcap_channel, message in self._checked(
+                self._reader.iter_messages(
+                    topics=[channel.topic for channel in selected], log_time_order=log_time_order
+                )
             ):
                 channel = by_id[mcap_channel.id]
                 header, payload = layouts[channel.id].split(message.data, topic=channel.topic)
@@ -571,8 +593,8 @@ class Recording:
         def generate() -> Iterator[DecodedMessage]:
             if not topics:
                 return
-            for schema, channel, message in self._reader.iter_messages(
-                topics=topics, log_time_order=log_time_order
+            for schema, channel, message in self._checked(
+                self._reader.iter_messages(topics=topics, log_time_order=log_time_order)
             ):
                 decoder = decoders.get(channel.id)
                 if decoder is None:
@@ -585,6 +607,15 @@ class Recording:
                 )
 
         return generate()
+
+    def _checked(self, messages: Iterator[Any]) -> Iterator[Any]:
+        """`messages`, with the reader's errors (a CRC mismatch, a chunk that does not
+        decompress, a record it cannot parse) raised as `RecordingError` naming the file and
+        the way out. Only the mcap reader runs in here: every error is about the file."""
+        try:
+            yield from messages
+        except Exception as error:  # noqa: BLE001 (zstandard, lz4 and mcap raise their own)
+            raise self._damaged(error) from error
 
     def close(self) -> None:
         self._file.close()

@@ -507,6 +507,30 @@ def test_a_file_without_summary_is_read_linearly(tmp_path: Path) -> None:
         assert (message.log_time_ns, int(message.header["sequence"])) == (7, 9)
 
 
+def test_a_file_cut_short_is_refused_with_the_way_to_recover_it(written: Path) -> None:
+    data = written.read_bytes()
+    cut = written.with_name("cut.mcap")
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    with pytest.raises(RecordingError, match=r"not finished .*rascene recover"):
+        open_recording(cut)
+
+
+def test_a_flipped_byte_in_a_chunk_is_refused_not_read(written: Path) -> None:
+    from mcap.reader import make_reader
+
+    with open(written, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None and summary.chunk_indexes
+    chunk = summary.chunk_indexes[0]
+    data = bytearray(written.read_bytes())
+    # In the chunk's records, past its header.
+    data[chunk.chunk_start_offset + chunk.chunk_length - 20] ^= 0x10
+    flipped = written.with_name("flipped.mcap")
+    flipped.write_bytes(bytes(data))
+    with open_recording(flipped) as recording, pytest.raises(RecordingError, match="damaged"):
+        list(recording.messages())
+
+
 def test_to_ctypes_names_the_missing_fields() -> None:
     layout = parse_schema({"header": RAW_LAYOUT, "payload": {"element": "u8"}})
     header = np.zeros(1, dtype=layout.header)[0]

@@ -15,7 +15,7 @@ use rascene_tests::FrameSubscriber;
 use rascened::control::{Reply, StatusReport};
 
 fn rascene(socket: &Path, args: &[&str]) -> (bool, String, String) {
-    let output = Command::new(binary("rascene")).arg("--socket").arg(socket).args(args).output().expect("rascene runs");
+    let output = Command::new(binary("rascene")).args(args).arg("--socket").arg(socket).output().expect("rascene runs");
     (
         output.status.success(),
         String::from_utf8_lossy(&output.stdout).into_owned(),

@@ -93,7 +93,7 @@ impl Drop for Flooder {
 
 fn rascene_status(socket: &Path) -> (bool, String) {
     let output =
-        Command::new(binary("rascene")).arg("--socket").arg(socket).arg("status").output().expect("rascene runs");
+        Command::new(binary("rascene")).arg("status").arg("--socket").arg(socket).output().expect("rascene runs");
     (
         output.status.success(),
         String::from_utf8_lossy(&output.stdout).into_owned() + &String::from_utf8_lossy(&output.stderr),

@@ -5,6 +5,7 @@
 //! Needs the `rascened` and `rascene` binaries built (see `rascene_tests::processes`).
 
 use std::collections::BTreeMap;
+use std::ops::ControlFlow;
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -33,18 +34,20 @@ fn recorded_frames(path: &Path) -> (BTreeMap<u64, ReceivedFrame>, Duration) {
     let recording = Recording::open(path).unwrap();
     let mut frames = BTreeMap::new();
     let (mut first, mut last) = (u64::MAX, 0);
-    for message in recording.messages().unwrap() {
-        let message = message.unwrap();
-        first = first.min(message.log_time);
-        last = last.max(message.log_time);
-        if recording.native_kind(&message.channel).unwrap() != Some(NativeKind::RadioFrame) {
-            continue;
-        }
-        let size = std::mem::size_of::<RadioFrameHeader>();
-        let header: RadioFrameHeader = bytemuck::pod_read_unaligned(&message.data[..size]);
-        let cells = message.data[size..].chunks_exact(4).map(bytemuck::pod_read_unaligned).collect();
-        frames.insert(header.sequence, ReceivedFrame { header, cells });
-    }
+    let report = recording
+        .for_each_message(|message| {
+            first = first.min(message.log_time);
+            last = last.max(message.log_time);
+            if recording.native_kind(&message.channel)? == Some(NativeKind::RadioFrame) {
+                let size = std::mem::size_of::<RadioFrameHeader>();
+                let header: RadioFrameHeader = bytemuck::pod_read_unaligned(&message.data[..size]);
+                let cells = message.data[size..].chunks_exact(4).map(bytemuck::pod_read_unaligned).collect();
+                frames.insert(header.sequence, ReceivedFrame { header, cells });
+            }
+            Ok(ControlFlow::Continue(()))
+        })
+        .unwrap();
+    assert!(report.complete && report.damaged.is_empty(), "{report:?}");
     (frames, Duration::from_nanos(last - first))
 }
 
@@ -102,18 +105,20 @@ fn replay(recording: &Path, args: &[&str]) -> (Vec<ReceivedFrame>, Duration, Str
 fn assert_raw_frames_are_self_contained(path: &Path) -> usize {
     let recording = Recording::open(path).unwrap();
     let (mut config, mut raw_frames) = (None, Vec::new());
-    for message in recording.messages().unwrap() {
-        let message = message.unwrap();
-        match recording.native_kind(&message.channel).unwrap() {
-            Some(NativeKind::Config) => {
-                let toml = std::str::from_utf8(&message.data[std::mem::size_of::<ConfigHeader>()..]).unwrap();
-                assert!(toml.contains("[geometry]"), "the recorded configuration:\n{toml}");
-                config = Some(DaemonConfig::from_toml_str(toml).unwrap());
+    recording
+        .for_each_message(|message| {
+            match recording.native_kind(&message.channel)? {
+                Some(NativeKind::Config) => {
+                    let toml = std::str::from_utf8(&message.data[std::mem::size_of::<ConfigHeader>()..]).unwrap();
+                    assert!(toml.contains("[geometry]"), "the recorded configuration:\n{toml}");
+                    config = Some(DaemonConfig::from_toml_str(toml).unwrap());
+                }
+                Some(NativeKind::Raw) => raw_frames.push(message.data.to_vec()),
+                _ => {}
             }
-            Some(NativeKind::Raw) => raw_frames.push(message.data.into_owned()),
-            _ => {}
-        }
-    }
+            Ok(ControlFlow::Continue(()))
+        })
+        .unwrap();
     let config = config.expect("a recorded configuration");
     let default_geometry = ArrayGeometry::default_for_wavelength(config.numerology.wavelength_m());
     assert_eq!(config.geometry, Some(default_geometry), "the default geometry, written out");
@@ -203,7 +208,7 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     daemon.wait_exit(Duration::from_secs(10));
 
     let recording = Recording::open(&path).unwrap();
-    let channels = recording.native_channels().unwrap();
+    let (channels, _) = recording.native_channels().unwrap();
     let count = |kind| channels.iter().find(|c| c.kind == kind).map_or(0, |c| c.messages);
     assert_eq!(count(NativeKind::RadioFrame), FRAMES, "{channels:?}");
     assert!(count(NativeKind::Raw) >= FRAMES - 1, "{channels:?}");

@@ -1,6 +1,6 @@
 //! `rascene`: talks to a running `rascened` over its control socket (`[control]`,
-//! `daemon/src/control.rs`): its status, and a few safe commands; records its services to MCAP
-//! and replays recordings (`daemon/src/recording.rs`, `proto/RECORDING.md`).
+//! `daemon/src/control.rs`): its status, and a few safe commands; records its services to MCAP,
+//! replays, inspects and recovers recordings (`daemon/src/recording/`, `proto/RECORDING.md`).
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -9,66 +9,93 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use rascene_proto::status::DaemonStatus;
+use rascened::args::integer;
 use rascened::config::DaemonConfig;
 use rascened::control::{ControlConfig, Reply, StatusReport};
 use rascened::local_socket::{check_server, user_runtime_dir};
 use rascened::quicklook::{render_png, QuicklookOptions};
-use rascened::recording::{self, CalibrationChoice, FramePick, RecordOptions, ReplayOptions, ReplayRate, Reprocess};
+use rascened::recording::{
+    self, CalibrationChoice, FramePick, NativeKind, Observer, Progress, ReadMode, RecordOptions, ReplayOptions,
+    ReplayRate, Reprocess,
+};
 
-/// Status and control of a running rascened.
+/// The Rascene user tool: the status and control of a running `rascened`, recordings of its
+/// services (record, replay, reprocess, info, recover) and quick pictures of its radio frames.
 #[derive(Parser, Debug)]
-#[command(name = "rascene", version, about)]
+#[command(name = "rascene", version = rascened::version::long())]
 struct Cli {
-    /// The daemon's control socket; default: the service's (/run/rascene/control.sock), else a
-    /// `rascened --sim` of this user ($XDG_RUNTIME_DIR/<prefix>/control.sock).
-    #[arg(long, value_name = "PATH", global = true)]
-    socket: Option<PathBuf>,
-    /// The service prefix of a `rascened --sim` to reach (its --service-prefix).
+    /// The service prefix (the daemon's publish.service_prefix, or `rascened --sim
+    /// --service-prefix`): its services and, for the control commands, its socket.
     #[arg(long, value_name = "PREFIX", default_value = "rascene", global = true)]
     prefix: String,
     #[command(subcommand)]
     command: Command,
 }
 
+/// Which daemon the control commands talk to.
+#[derive(clap::Args, Debug, Clone)]
+struct ControlTarget {
+    /// The daemon's control socket; default: the service's (/run/rascene/control.sock) for the
+    /// default prefix, else a `rascened --sim` of this user ($XDG_RUNTIME_DIR/<prefix>/control.sock).
+    #[arg(long, value_name = "PATH")]
+    socket: Option<PathBuf>,
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Frames/s, latency, drops by cause, board faults, RF state, temperature, payload counters.
+    /// Without a control socket (a replay, a daemon whose socket is elsewhere), the latest
+    /// `<prefix>/status` instead.
     Status {
         /// The reply as JSON, one line (for scripts).
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        target: ControlTarget,
     },
     /// Turn RF off; frames keep running on receiver noise, the payload stream pauses.
-    RfOff,
+    RfOff(ControlTarget),
     /// Turn RF back on.
-    RfOn,
+    RfOn(ControlTarget),
     /// Read `[sensing] calibration_file` again and apply it from the next frame.
-    ReloadCalibration,
+    ReloadCalibration(ControlTarget),
     /// Stop sensing after the current frame: no radio frames; RF and the payload stream go on.
-    StopSensing,
+    StopSensing(ControlTarget),
     /// Start sensing again.
-    StartSensing,
+    StartSensing(ControlTarget),
     /// Record the daemon's services (radio frames, voxel grids, points, CIRs, status; with --raw
     /// the raw frames and calibration) to an MCAP file with zstd chunks, plus Foxglove channels.
-    /// Stops after --frames or --seconds, or on Ctrl-C.
+    /// Stops after --frames or --seconds, or on Ctrl-C; a crash loses at most the last second.
     Record {
-        /// The MCAP file to write.
+        /// The MCAP file to write (refused if it exists, unless --force).
         #[arg(long, short, value_name = "FILE")]
         output: PathBuf,
+        /// Overwrite --output if it exists.
+        #[arg(long)]
+        force: bool,
         /// Also the raw Rx bursts with their exact X and the calibration in effect, for bit-exact
         /// reprocessing (needs the daemon's `[outputs.raw] enabled = true`; 3.17 MB per frame,
         /// about 32 MB/s).
         #[arg(long)]
         raw: bool,
+        /// Only these services, comma-separated: radio_frame, voxel_grid, points, cir, status,
+        /// raw, calibration, config (default: all but the raw ones, which --raw adds).
+        #[arg(long, value_name = "LIST", value_delimiter = ',', conflicts_with = "raw")]
+        topics: Option<Vec<String>>,
         /// Stop after this many radio frames.
-        #[arg(long, value_name = "N")]
+        #[arg(long, value_name = "N", allow_negative_numbers = true, value_parser = |s: &str| integer::<u64>(s, 1..=u64::MAX as i128))]
         frames: Option<u64>,
         /// Stop after this many seconds.
-        #[arg(long, value_name = "S")]
+        #[arg(long, value_name = "S", allow_negative_numbers = true)]
         seconds: Option<f64>,
         /// Strongest cells per frame on the Foxglove point cloud (those 15 dB over the noise floor).
-        #[arg(long, value_name = "N", default_value_t = 512)]
+        #[arg(long, value_name = "N", default_value_t = 512, allow_negative_numbers = true,
+              value_parser = |s: &str| integer::<usize>(s, 0..=1_000_000))]
         cloud_cells: usize,
+        /// No progress line.
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Publish a recording on the services it was recorded from (under --prefix), at the recorded
     /// pace or as fast as possible; with --reprocess, make the radio frames and outputs anew from
@@ -77,8 +104,14 @@ enum Command {
         /// The MCAP file `rascene record` wrote.
         input: PathBuf,
         /// Publish as fast as possible instead of at the recorded pace.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "rate")]
         max_rate: bool,
+        /// The recorded pace times this factor (2: twice as fast), 0.01 to 100.
+        #[arg(long, value_name = "FACTOR", allow_negative_numbers = true)]
+        rate: Option<f64>,
+        /// Start again at the end, until Ctrl-C (sequence numbers repeat with each pass).
+        #[arg(long = "loop")]
+        repeat: bool,
         /// Reprocess the raw frames (a recording made with --raw).
         #[arg(long)]
         reprocess: bool,
@@ -90,6 +123,36 @@ enum Command {
         /// configuration's `[sensing] calibration_file`, or none.
         #[arg(long, value_enum, default_value = "recorded", requires = "reprocess")]
         calibration: CalibrationArg,
+        /// Skip damaged chunks (their CRC fails) instead of refusing the file.
+        #[arg(long)]
+        salvage: bool,
+        /// No progress line.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// What a recording holds: its channels and their counts, duration, radio frame sequence
+    /// range and losses, who recorded it, and whether it is complete or damaged.
+    Info {
+        input: PathBuf,
+        /// As JSON (for scripts).
+        #[arg(long, conflicts_with = "config")]
+        json: bool,
+        /// Print the recorded daemon configuration (TOML) instead.
+        #[arg(long)]
+        config: bool,
+    },
+    /// Write a well-formed copy of a recording that was cut short (the recorder killed, the power
+    /// lost, the disk full) or damaged: every intact chunk, the same channels and times.
+    Recover {
+        input: PathBuf,
+        /// The MCAP file to write (refused if it exists, unless --force).
+        #[arg(long, short, value_name = "FILE")]
+        output: PathBuf,
+        #[arg(long)]
+        force: bool,
+        /// No progress line.
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Render a radio frame to PNG: range-azimuth heatmap (largest over elevation, dB), a top-down
     /// view of the detections, the frame's metadata in the title. From the live daemon (its next
@@ -102,18 +165,25 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         input: Option<PathBuf>,
         /// With --input: the recording's k-th radio frame, from 0.
-        #[arg(long, value_name = "K", requires = "input", conflicts_with = "sequence")]
+        #[arg(long, value_name = "K", requires = "input", conflicts_with = "sequence", allow_negative_numbers = true,
+              value_parser = |s: &str| integer::<u64>(s, 0..=u64::MAX as i128))]
         frame: Option<u64>,
         /// With --input: the radio frame of this sequence number.
-        #[arg(long, value_name = "N", requires = "input")]
+        #[arg(long, value_name = "N", requires = "input", allow_negative_numbers = true,
+              value_parser = |s: &str| integer::<u64>(s, 0..=u64::MAX as i128))]
         sequence: Option<u64>,
+        /// With --input: skip damaged chunks instead of refusing the file.
+        #[arg(long, requires = "input")]
+        salvage: bool,
         /// Picture size in pixels (at least 640 x 360).
-        #[arg(long, value_name = "W", default_value_t = 1400)]
+        #[arg(long, value_name = "W", default_value_t = 1400, allow_negative_numbers = true,
+              value_parser = |s: &str| integer::<u32>(s, 640..=16_384))]
         width: u32,
-        #[arg(long, value_name = "H", default_value_t = 700)]
+        #[arg(long, value_name = "H", default_value_t = 700, allow_negative_numbers = true,
+              value_parser = |s: &str| integer::<u32>(s, 360..=16_384))]
         height: u32,
         /// Colour scale depth below the frame's peak, dB.
-        #[arg(long, value_name = "DB", default_value_t = 40.0)]
+        #[arg(long, value_name = "DB", default_value_t = 40.0, allow_negative_numbers = true)]
         dynamic_range_db: f32,
     },
 }
@@ -191,16 +261,100 @@ fn print_status(s: &StatusReport) {
     }
 }
 
+/// Progress on stderr when it is a terminal (one line, redrawn), notices always.
+struct Terminal {
+    /// What runs: "recording", "replaying", "recovering".
+    doing: &'static str,
+    show_progress: bool,
+    line_shown: bool,
+}
+
+impl Terminal {
+    fn new(doing: &'static str, quiet: bool) -> Terminal {
+        use std::io::IsTerminal;
+        Terminal { doing, show_progress: !quiet && std::io::stderr().is_terminal(), line_shown: false }
+    }
+
+    fn clear(&mut self) {
+        if self.line_shown {
+            eprint!("\r\x1b[2K");
+            self.line_shown = false;
+        }
+    }
+}
+
+impl Observer for Terminal {
+    fn progress(&mut self, p: &Progress) {
+        if !self.show_progress {
+            return;
+        }
+        let seconds = p.elapsed.as_secs_f64();
+        let of = p.of_messages.map_or(String::new(), |m| format!(" of {m}"));
+        eprint!(
+            "\r\x1b[2K{}: {} frames, {}{of} messages, {:.1} MB, {:.1} MB/s, {} lost, {seconds:.1} s",
+            self.doing,
+            p.frames,
+            p.messages,
+            p.bytes as f64 / 1e6,
+            p.bytes as f64 / 1e6 / seconds.max(1e-3),
+            p.lost
+        );
+        let _ = std::io::stderr().flush();
+        self.line_shown = true;
+    }
+
+    fn notice(&mut self, text: &str) {
+        self.clear();
+        eprintln!("rascene: {text}");
+    }
+}
+
+impl Drop for Terminal {
+    fn drop(&mut self) {
+        self.clear();
+    }
+}
+
+/// `--topics` names as kinds, or an error naming the accepted ones.
+fn topic_kinds(names: &[String]) -> Result<Vec<NativeKind>, String> {
+    names
+        .iter()
+        .map(|name| {
+            NativeKind::ALL.into_iter().find(|k| k.suffix() == name.trim()).ok_or_else(|| {
+                let accepted: Vec<_> = NativeKind::ALL.iter().map(|k| k.suffix()).collect();
+                format!("--topics: unknown service {name:?}; accepted: {}", accepted.join(", "))
+            })
+        })
+        .collect()
+}
+
 fn record(prefix: &str, command: &Command) -> Result<(), String> {
-    let Command::Record { output, raw, frames, seconds, cloud_cells } = command else { unreachable!() };
+    let Command::Record { output, force, raw, topics, frames, seconds, cloud_cells, quiet } = command else {
+        unreachable!()
+    };
     let mut options = RecordOptions::new(prefix, output);
     options.raw = *raw;
+    options.force = *force;
     options.frames = *frames;
     options.cloud_cells = *cloud_cells;
+    options.topics = topics.as_deref().map(topic_kinds).transpose()?;
     if let Some(s) = seconds {
-        options.duration = Some(Duration::try_from_secs_f64(*s).map_err(|_| format!("--seconds {s}: must be >= 0"))?);
+        options.duration = Some(
+            Duration::try_from_secs_f64(*s)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .ok_or_else(|| format!("--seconds {s}: accepted: more than 0 s"))?,
+        );
     }
-    let summary = recording::record(&options).map_err(|e| e.to_string())?;
+    let summary = recording::record(&options, &mut Terminal::new("recording", *quiet)).map_err(|e| e.to_string())?;
+    if summary.interrupted {
+        let of = match (frames, seconds) {
+            (Some(n), _) => format!("{} of {n} frames", summary.frames),
+            (None, Some(s)) => format!("{:.1} of {s} s", summary.seconds),
+            (None, None) => format!("{} frames", summary.frames),
+        };
+        println!("{}: interrupted after {of}; the file is complete up to there", output.display());
+    }
     println!(
         "{}: {} radio frames in {:.1} s ({} lost), {:.1} MB",
         output.display(),
@@ -210,13 +364,17 @@ fn record(prefix: &str, command: &Command) -> Result<(), String> {
         summary.bytes as f64 / 1e6
     );
     for (topic, count) in &summary.messages {
-        println!("  {topic}: {count} messages");
+        let late = if summary.attached_late.contains(topic) { " (appeared after the start)" } else { "" };
+        println!("  {topic}: {count} messages{late}");
     }
     Ok(())
 }
 
 fn replay(prefix: &str, command: &Command) -> Result<(), String> {
-    let Command::Replay { input, max_rate, reprocess, config, calibration } = command else { unreachable!() };
+    let Command::Replay { input, max_rate, rate, repeat, reprocess, config, calibration, salvage, quiet } = command
+    else {
+        unreachable!()
+    };
     let reprocess = match (reprocess, config) {
         (false, _) => None,
         (true, config) => Some(Reprocess {
@@ -231,13 +389,41 @@ fn replay(prefix: &str, command: &Command) -> Result<(), String> {
             },
         }),
     };
+    let rate = match (max_rate, rate) {
+        (true, _) => ReplayRate::Max,
+        (false, None) => ReplayRate::RECORDED,
+        (false, Some(speed)) if ReplayRate::SPEEDS.contains(speed) => ReplayRate::Paced { speed: *speed },
+        (false, Some(speed)) => {
+            return Err(format!(
+                "--rate {speed}: accepted: {} to {} (times the recorded pace)",
+                ReplayRate::SPEEDS.start(),
+                ReplayRate::SPEEDS.end()
+            ))
+        }
+    };
     let options = ReplayOptions {
         input: input.clone(),
         prefix: prefix.to_string(),
-        rate: if *max_rate { ReplayRate::Max } else { ReplayRate::Recorded },
+        rate,
+        repeat: *repeat,
         reprocess,
+        salvage: *salvage,
     };
-    let summary = recording::replay(&options).map_err(|e| e.to_string())?;
+    let mut terminal = Terminal::new("replaying", *quiet);
+    let summary = recording::replay(&options, &mut terminal).map_err(|e| e.to_string())?;
+    drop(terminal);
+    if let Some(problems) = summary.read.problems(input) {
+        eprintln!("rascene: warning: {problems}");
+    }
+    if summary.interrupted {
+        println!(
+            "{}: interrupted after {} of {} messages{}",
+            input.display(),
+            summary.messages - (summary.passes - 1) * summary.messages_per_pass,
+            summary.messages_per_pass,
+            if summary.passes > 1 { format!(" of pass {}", summary.passes) } else { String::new() }
+        );
+    }
     println!("{}: replayed in {:.1} s", input.display(), summary.seconds);
     if options.reprocess.is_some() {
         println!("  {} frames reprocessed into {}", summary.reprocessed, summary.reprocessed_into.join(", "));
@@ -248,8 +434,38 @@ fn replay(prefix: &str, command: &Command) -> Result<(), String> {
     Ok(())
 }
 
+fn info(command: &Command) -> Result<(), String> {
+    let Command::Info { input, json, config } = command else { unreachable!() };
+    let info = recording::info(input, ReadMode::Salvage).map_err(|e| e.to_string())?;
+    if *config {
+        let text = info.configuration.as_deref().ok_or_else(|| {
+            format!("{}: holds no configuration (<prefix>/config is recorded with --raw)", input.display())
+        })?;
+        print!("{text}");
+    } else if *json {
+        println!("{}", serde_json::to_string(&info).expect("serialises"));
+    } else {
+        print!("{}", info.describe());
+    }
+    Ok(())
+}
+
+fn recover(command: &Command) -> Result<(), String> {
+    let Command::Recover { input, output, force, quiet } = command else { unreachable!() };
+    let mut terminal = Terminal::new("recovering", *quiet);
+    let summary = recording::recover(input, output, *force, &mut terminal).map_err(|e| e.to_string())?;
+    drop(terminal);
+    match summary.read.problems(input) {
+        Some(problems) => println!("{problems}"),
+        None => println!("{}: complete and intact", input.display()),
+    }
+    println!("{}: {} messages, {:.1} MB, well-formed", output.display(), summary.messages, summary.bytes as f64 / 1e6);
+    Ok(())
+}
+
 fn quicklook(prefix: &str, command: &Command) -> Result<(), String> {
-    let Command::Quicklook { output, input, frame, sequence, width, height, dynamic_range_db } = command else {
+    let Command::Quicklook { output, input, frame, sequence, salvage, width, height, dynamic_range_db } = command
+    else {
         unreachable!()
     };
     let picked = match input {
@@ -258,7 +474,13 @@ fn quicklook(prefix: &str, command: &Command) -> Result<(), String> {
                 (_, Some(s)) => FramePick::Sequence(*s),
                 (k, None) => FramePick::Index(k.unwrap_or(0)),
             };
-            recording::frame_from_recording(path, pick)
+            let mode = if *salvage { ReadMode::Salvage } else { ReadMode::Strict };
+            recording::frame_from_recording(path, pick, mode).map(|(frame, report)| {
+                if let Some(problems) = report.problems(path) {
+                    eprintln!("rascene: warning: {problems}");
+                }
+                frame
+            })
         }
         None => recording::frame_from_service(prefix, Duration::from_secs(5)),
     }
@@ -272,6 +494,142 @@ fn quicklook(prefix: &str, command: &Command) -> Result<(), String> {
     Ok(())
 }
 
+/// The latest `<prefix>/status`, for a daemon whose control socket this user cannot reach (or
+/// a replay, which has none). Its payload counters are the published subset.
+fn print_published_status(prefix: &str, status: &DaemonStatus, json: bool) {
+    use rascene_proto::status::*;
+    let age_s = rascened::stats::unix_time_ns().saturating_sub(status.sys_timestamp_ns) as f64 / 1e9;
+    if json {
+        let mut value = serde_json::to_value(PublishedStatus::from(status)).expect("serialises");
+        value["source"] = format!("{prefix}/status").into();
+        value["age_s"] = age_s.into();
+        println!("{value}");
+        return;
+    }
+    println!(
+        "(from {prefix}/status, published {age_s:.1} s ago: no control socket answered, control commands need one)"
+    );
+    println!(
+        "{:.1} frames/s ({} published) | latency p50 {:.1} ms max {:.1} ms | processing p50 {:.1} ms max {:.1} ms",
+        status.frames_per_s,
+        status.frames_published,
+        status.latency_p50_ms,
+        status.latency_max_ms,
+        status.processing_p50_ms,
+        status.processing_max_ms
+    );
+    println!(
+        "dropped: processing behind {}, lost in sequence {}, publish errors {}",
+        status.dropped_processing_behind, status.lost_in_sequence, status.publish_errors
+    );
+    println!(
+        "board faults: timeouts {}, DMA {}, core {}, short transfers {}, missed interrupts {} (DMA resets {})",
+        status.timeouts,
+        status.dma_errors,
+        status.core_errors,
+        status.short_transfers,
+        status.missed_interrupts,
+        status.dma_resets
+    );
+    let flag = |bit| status.flags & bit != 0;
+    let temperature = if status.temperature_c.is_nan() {
+        "not read yet".to_string()
+    } else {
+        format!("{:.1} °C", status.temperature_c)
+    };
+    println!(
+        "RF {}{} | sensing {} | temperature {temperature} | {}{}",
+        if flag(FLAG_RF_ON) { "on" } else { "off" },
+        if flag(FLAG_RF_REQUESTED) { "" } else { " (off by request)" },
+        if flag(FLAG_SENSING_STOPPED) { "stopped by request" } else { "on" },
+        if flag(FLAG_CALIBRATED) { "calibrated" } else { "uncalibrated" },
+        if flag(FLAG_SIMULATED) { " | simulated board" } else { "" }
+    );
+    if flag(FLAG_PAYLOAD) {
+        println!(
+            "payload: accepted {} ({:.1} MB), refused {}, sent {} ({:.1} MB), comm DMA faults {}, resent {}",
+            status.payload_accepted_packets,
+            status.payload_accepted_bytes as f64 / 1e6,
+            status.payload_refused_packets,
+            status.payload_sent_packets,
+            status.payload_sent_bytes as f64 / 1e6,
+            status.payload_comm_dma_faults,
+            status.payload_resent_packets
+        );
+    } else {
+        println!("payload: off");
+    }
+}
+
+/// The published status as JSON fields (the `DaemonStatus` names).
+#[derive(serde::Serialize)]
+struct PublishedStatus {
+    sequence: u64,
+    sys_timestamp_ns: u64,
+    frames_published: u64,
+    frames_per_s: f64,
+    latency_p50_ms: f64,
+    latency_max_ms: f64,
+    processing_p50_ms: f64,
+    processing_max_ms: f64,
+    dropped_processing_behind: u64,
+    lost_in_sequence: u64,
+    publish_errors: u64,
+    timeouts: u64,
+    dma_errors: u64,
+    core_errors: u64,
+    short_transfers: u64,
+    missed_interrupts: u64,
+    dma_resets: u64,
+    temperature_c: Option<f64>,
+    flags: u64,
+    payload_accepted_packets: u64,
+    payload_accepted_bytes: u64,
+    payload_refused_packets: u64,
+    payload_sent_packets: u64,
+    payload_sent_bytes: u64,
+    payload_resent_packets: u64,
+    payload_comm_dma_faults: u64,
+}
+
+impl From<&DaemonStatus> for PublishedStatus {
+    fn from(s: &DaemonStatus) -> Self {
+        PublishedStatus {
+            sequence: s.sequence,
+            sys_timestamp_ns: s.sys_timestamp_ns,
+            frames_published: s.frames_published,
+            frames_per_s: s.frames_per_s,
+            latency_p50_ms: s.latency_p50_ms,
+            latency_max_ms: s.latency_max_ms,
+            processing_p50_ms: s.processing_p50_ms,
+            processing_max_ms: s.processing_max_ms,
+            dropped_processing_behind: s.dropped_processing_behind,
+            lost_in_sequence: s.lost_in_sequence,
+            publish_errors: s.publish_errors,
+            timeouts: s.timeouts,
+            dma_errors: s.dma_errors,
+            core_errors: s.core_errors,
+            short_transfers: s.short_transfers,
+            missed_interrupts: s.missed_interrupts,
+            dma_resets: s.dma_resets,
+            temperature_c: (!s.temperature_c.is_nan()).then_some(s.temperature_c),
+            flags: s.flags,
+            payload_accepted_packets: s.payload_accepted_packets,
+            payload_accepted_bytes: s.payload_accepted_bytes,
+            payload_refused_packets: s.payload_refused_packets,
+            payload_sent_packets: s.payload_sent_packets,
+            payload_sent_bytes: s.payload_sent_bytes,
+            payload_resent_packets: s.payload_resent_packets,
+            payload_comm_dma_faults: s.payload_comm_dma_faults,
+        }
+    }
+}
+
+fn fail(e: impl std::fmt::Display) -> ExitCode {
+    eprintln!("rascene: {e}");
+    ExitCode::FAILURE
+}
+
 fn main() -> ExitCode {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
@@ -279,49 +637,51 @@ fn main() -> ExitCode {
         Command::Record { .. } => Some(record(&cli.prefix, &cli.command)),
         Command::Replay { .. } => Some(replay(&cli.prefix, &cli.command)),
         Command::Quicklook { .. } => Some(quicklook(&cli.prefix, &cli.command)),
+        Command::Info { .. } => Some(info(&cli.command)),
+        Command::Recover { .. } => Some(recover(&cli.command)),
         _ => None,
     };
     if let Some(result) = local {
         return match result {
             Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("rascene: {e}");
-                ExitCode::FAILURE
-            }
+            Err(e) => fail(e),
         };
     }
-    let socket = match cli.socket.clone().map_or_else(|| default_socket(&cli.prefix), Ok) {
-        Ok(socket) => socket,
-        Err(e) => {
-            eprintln!("rascene: {e}");
-            return ExitCode::FAILURE;
-        }
+    let (command, target) = match &cli.command {
+        Command::Status { target, .. } => ("status", target),
+        Command::RfOff(target) => ("rf_off", target),
+        Command::RfOn(target) => ("rf_on", target),
+        Command::ReloadCalibration(target) => ("reload_calibration", target),
+        Command::StopSensing(target) => ("stop_sensing", target),
+        Command::StartSensing(target) => ("start_sensing", target),
+        _ => unreachable!("handled above"),
     };
-    let command = match &cli.command {
-        Command::Status { .. } => "status",
-        Command::RfOff => "rf_off",
-        Command::RfOn => "rf_on",
-        Command::ReloadCalibration => "reload_calibration",
-        Command::StopSensing => "stop_sensing",
-        Command::StartSensing => "start_sensing",
-        Command::Record { .. } | Command::Replay { .. } | Command::Quicklook { .. } => unreachable!("handled above"),
+    let socket = match target.socket.clone().map_or_else(|| default_socket(&cli.prefix), Ok) {
+        Ok(socket) => socket,
+        Err(e) => return fail(e),
     };
     let reply = match request(&socket, command) {
         Ok(reply) => reply,
         Err(e) => {
-            eprintln!("rascene: {e}");
-            return ExitCode::FAILURE;
+            // A status is also published: read it there when the socket is not reachable (a
+            // replay has none; another user's daemon has its own).
+            if let Command::Status { json, target: ControlTarget { socket: None } } = &cli.command {
+                if let Ok(status) = recording::latest_status(&cli.prefix, Duration::from_secs(2)) {
+                    print_published_status(&cli.prefix, &status, *json);
+                    return ExitCode::SUCCESS;
+                }
+            }
+            return fail(e);
         }
     };
     if !reply.ok {
-        eprintln!("rascene: {}", reply.error.as_deref().unwrap_or("the daemon refused"));
-        return ExitCode::FAILURE;
+        return fail(reply.error.as_deref().unwrap_or("the daemon refused"));
     }
     match (&cli.command, &reply.status) {
-        (Command::Status { json: true }, Some(status)) => {
+        (Command::Status { json: true, .. }, Some(status)) => {
             println!("{}", serde_json::to_string(status).expect("serialises"))
         }
-        (Command::Status { json: false }, Some(status)) => print_status(status),
+        (Command::Status { json: false, .. }, Some(status)) => print_status(status),
         _ => println!("{}", reply.message.as_deref().unwrap_or("done")),
     }
     ExitCode::SUCCESS

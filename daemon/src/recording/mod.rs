@@ -12,6 +12,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::fmt::Debug;
 use std::fs::File;
 use std::io::BufWriter;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -36,6 +37,11 @@ use rascene_proto::raw::{
 };
 use rascene_proto::status::{DaemonStatus, STATUS_SERVICE};
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
+
+pub mod inspect;
+pub mod read;
+pub use inspect::{info, recover, RecordingInfo, RecoverSummary};
+pub use read::{Damage, ReadMode, ReadReport, RecordingReader};
 
 /// The message encoding of the native channels: header then payload, `#[repr(C)]`, little-endian.
 pub const NATIVE_MESSAGE_ENCODING: &str = "rascene.repr-c";
@@ -183,6 +189,13 @@ pub enum RecordingError {
     Mcap { path: PathBuf, source: mcap::McapError },
     #[error("{}: {detail}", path.display())]
     Format { path: PathBuf, detail: String },
+    #[error(
+        "{}: {}at byte {offset} is damaged ({detail}); --salvage skips damaged chunks, \
+         `rascene recover` writes a copy without them",
+        path.display(),
+        chunk.map_or(String::new(), |c| format!("chunk {c} "))
+    )]
+    Damaged { path: PathBuf, offset: u64, chunk: Option<u64>, detail: String },
     #[error(transparent)]
     Publish(#[from] crate::publisher::PublishError),
     #[error("{0}")]
@@ -210,6 +223,10 @@ pub struct RecordOptions {
     pub cloud_cells: usize,
     /// ...of those at least this far above the frame's noise floor, dB.
     pub cloud_threshold_db: f32,
+    /// Only these services (`None`: every one, the raw ones with `raw`).
+    pub topics: Option<Vec<NativeKind>>,
+    /// Overwrite an existing output file.
+    pub force: bool,
 }
 
 impl RecordOptions {
@@ -223,6 +240,8 @@ impl RecordOptions {
             wait: Duration::from_secs(5),
             cloud_cells: 512,
             cloud_threshold_db: 15.0,
+            topics: None,
+            force: false,
         }
     }
 }
@@ -235,8 +254,15 @@ pub struct RecordSummary {
     pub frames: u64,
     /// Radio frames missing from the sequence between the first and the last recorded.
     pub frames_lost: u64,
+    /// The file's size.
     pub bytes: u64,
+    /// The messages' bytes (before compression).
+    pub bytes_in: u64,
     pub seconds: f64,
+    /// SIGINT or SIGTERM ended it before `frames` or `duration`.
+    pub interrupted: bool,
+    /// Services that appeared after the recording started, attached then.
+    pub attached_late: Vec<String>,
 }
 
 /// One subscribed service, its samples copied out as bytes.
@@ -315,6 +341,61 @@ fn open_source(
     }
 }
 
+/// How much a crash (kill -9, power loss) of `rascene record` can cost at most: the open chunk is
+/// closed and handed to the kernel this often, and a thread makes the kernel write it out.
+pub const DURABLE_PERIOD: Duration = Duration::from_secs(1);
+
+/// Creates `path` for writing, refusing an existing file unless `force`.
+pub fn create_output(path: &Path, force: bool) -> Result<File, RecordingError> {
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true);
+    if force {
+        options.create(true).truncate(true);
+    } else {
+        options.create_new(true);
+    }
+    options.open(path).map_err(|source| match source.kind() {
+        std::io::ErrorKind::AlreadyExists => {
+            RecordingError::Format { path: path.to_path_buf(), detail: "exists: pass --force to overwrite it".into() }
+        }
+        _ => RecordingError::Io { path: path.to_path_buf(), source },
+    })
+}
+
+/// Makes the kernel write a file out every [`DURABLE_PERIOD`] (fdatasync on a clone of its
+/// descriptor), so that the writer never waits on the disk.
+struct DurableSync {
+    stop: Option<std::sync::mpsc::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl DurableSync {
+    fn start(file: &File, path: &Path) -> Result<DurableSync, RecordingError> {
+        let clone = file.try_clone().map_err(|source| RecordingError::Io { path: path.to_path_buf(), source })?;
+        let (stop, stopped) = std::sync::mpsc::channel::<()>();
+        let thread = std::thread::Builder::new()
+            .name("rascene-sync".into())
+            .spawn(move || {
+                while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = stopped.recv_timeout(DURABLE_PERIOD) {
+                    // A failure shows at the writer's next write or at finish: nothing to add.
+                    let _ = clone.sync_data();
+                }
+                let _ = clone.sync_data();
+            })
+            .map_err(|source| RecordingError::Io { path: path.to_path_buf(), source })?;
+        Ok(DurableSync { stop: Some(stop), thread: Some(thread) })
+    }
+}
+
+impl Drop for DurableSync {
+    fn drop(&mut self) {
+        drop(self.stop.take());
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
 /// The MCAP file being written.
 struct McapSink {
     path: PathBuf,
@@ -322,18 +403,41 @@ struct McapSink {
     /// Channel id and the next message's sequence, per topic.
     channels: HashMap<String, (u16, u32)>,
     summary: RecordSummary,
+    flushed: Instant,
+    _sync: DurableSync,
 }
 
 impl McapSink {
-    fn create(path: &Path) -> Result<McapSink, RecordingError> {
-        let file = File::create(path).map_err(|source| RecordingError::Io { path: path.to_path_buf(), source })?;
+    fn create(path: &Path, force: bool) -> Result<McapSink, RecordingError> {
+        let file = create_output(path, force)?;
+        let sync = DurableSync::start(&file, path)?;
+        // Chunks are built in memory and written whole (`disable_seeking`): a crash leaves
+        // complete chunks and at most a torn tail, never a chunk whose length the writer meant
+        // to patch in later.
         let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            .disable_seeking(true)
             .profile(PROFILE)
-            .library(concat!("rascene ", env!("CARGO_PKG_VERSION")))
+            .library(recorder_name())
             .create(BufWriter::new(file))
             .map_err(|source| RecordingError::Mcap { path: path.to_path_buf(), source })?;
-        Ok(McapSink { path: path.to_path_buf(), writer, channels: HashMap::new(), summary: RecordSummary::default() })
+        Ok(McapSink {
+            path: path.to_path_buf(),
+            writer,
+            channels: HashMap::new(),
+            summary: RecordSummary::default(),
+            flushed: Instant::now(),
+            _sync: sync,
+        })
+    }
+
+    /// Closes the open chunk and hands it to the kernel every [`DURABLE_PERIOD`].
+    fn flush_if_due(&mut self) -> Result<(), RecordingError> {
+        if self.flushed.elapsed() >= DURABLE_PERIOD {
+            self.flushed = Instant::now();
+            self.writer.flush().map_err(|e| self.mcap_error(e))?;
+        }
+        Ok(())
     }
 
     fn mcap_error(&self, source: mcap::McapError) -> RecordingError {
@@ -389,6 +493,7 @@ impl McapSink {
             log_time: crate::stats::unix_time_ns(),
             publish_time,
         };
+        self.summary.bytes_in += data.len() as u64;
         *sequence = sequence.wrapping_add(1);
         self.writer
             .write_to_known_channel(&header, data)
@@ -506,14 +611,39 @@ pub fn sensor_transform(header: &RadioFrameHeader) -> Option<FrameTransform> {
     })
 }
 
+/// Reports a long-running command's progress and notices (to a terminal, say).
+pub trait Observer {
+    /// Called at most every [`PROGRESS_PERIOD`].
+    fn progress(&mut self, progress: &Progress);
+    /// Something a person should know now (a service attached late, say).
+    fn notice(&mut self, text: &str);
+}
+
+/// Reports nothing.
+impl Observer for () {
+    fn progress(&mut self, _: &Progress) {}
+    fn notice(&mut self, _: &str) {}
+}
+
+/// Looks for late services this often while recording.
+const ATTACH_PERIOD: Duration = Duration::from_secs(1);
+
 /// Records the daemon's services on `options.prefix` into `options.output` until the frame
-/// count or the duration is reached, or SIGINT or SIGTERM arrives.
-pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> {
+/// count or the duration is reached, or SIGINT or SIGTERM arrives. Services that appear later
+/// (the outputs of a `replay --reprocess` started after the recording, say) are attached when
+/// they appear, with a notice.
+pub fn record(options: &RecordOptions, observer: &mut dyn Observer) -> Result<RecordSummary, RecordingError> {
     let node = NodeBuilder::new()
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
         .create::<ipc::Service>()
         .map_err(|e| iceoryx_error(&options.prefix, "cannot create the iceoryx2 node", &e))?;
+    let wanted = |kind: NativeKind| match &options.topics {
+        Some(topics) => topics.contains(&kind),
+        None => !kind.is_raw() || options.raw,
+    };
     let waiting_since = Instant::now();
+    // The radio frames are always subscribed: they count the frames and feed the Foxglove
+    // channels; they are written only when wanted.
     let radio = loop {
         if let Some(source) = open_source(&node, &options.prefix, NativeKind::RadioFrame)? {
             break source;
@@ -525,43 +655,48 @@ pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> 
             });
         }
     };
+    let write_radio = wanted(NativeKind::RadioFrame);
     // The radio frame is drained last in each round: a frame's outputs, published just before
     // it, are then mostly written before it too.
     let mut sources = Vec::new();
-    for kind in NativeKind::ALL.into_iter().skip(1) {
-        if kind.is_raw() && !options.raw {
-            continue;
-        }
+    let mut missing = Vec::new();
+    for kind in NativeKind::ALL.into_iter().skip(1).filter(|&kind| wanted(kind)) {
         match open_source(&node, &options.prefix, kind)? {
             Some(source) => sources.push(source),
-            None if kind.is_raw() => {
+            None if kind.is_raw() && options.raw => {
                 return Err(RecordingError::NoService {
                     service: service_name(&options.prefix, kind.suffix()),
                     hint: "--raw needs the daemon's [outputs.raw] enabled = true",
                 })
             }
-            None => {}
+            None => missing.push(kind),
         }
     }
 
     sources.push(radio);
-    let mut sink = McapSink::create(&options.output)?;
+    let mut sink = McapSink::create(&options.output, options.force)?;
     for source in &sources {
-        sink.add_native(&options.prefix, source.kind())?;
+        if source.kind() != NativeKind::RadioFrame || write_radio {
+            sink.add_native(&options.prefix, source.kind())?;
+        }
     }
     let cells_topic = service_name(&options.prefix, CELLS_TOPIC);
     let pose_topic = service_name(&options.prefix, POSE_TOPIC);
-    sink.add_foxglove::<PointCloud>(&cells_topic)?;
-    sink.add_foxglove::<FrameTransform>(&pose_topic)?;
+    if write_radio {
+        sink.add_foxglove::<PointCloud>(&cells_topic)?;
+        sink.add_foxglove::<FrameTransform>(&pose_topic)?;
+    }
     let started_unix_ns = crate::stats::unix_time_ns();
 
-    let started = Instant::now();
-    let topics: Vec<String> = sources.iter().map(|s| service_name(&options.prefix, s.kind().suffix())).collect();
+    let mut ticker = ProgressTicker::new(observer);
+    let mut last_attach_look = Instant::now();
+    let mut topics: Vec<String> = sources.iter().map(|s| service_name(&options.prefix, s.kind().suffix())).collect();
     let mut message = Vec::new();
     let mut encoded = Vec::new();
     let mut cells = Vec::new();
     let mut cloud = CellCloud::new(options.cloud_cells, options.cloud_threshold_db);
     let mut first_and_last: Option<(u64, u64)> = None;
+    let mut shown = Progress::default();
     let header_bytes = std::mem::size_of::<RadioFrameHeader>();
     'recording: loop {
         let mut received = false;
@@ -569,18 +704,21 @@ pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> 
             let kind = source.kind();
             while let Some(stamp) = source.receive_into(&mut message)? {
                 received = true;
-                sink.write(topic, stamp, &message)?;
                 if kind != NativeKind::RadioFrame {
+                    sink.write(topic, stamp, &message)?;
                     continue;
                 }
                 let header: RadioFrameHeader = bytemuck::pod_read_unaligned(&message[..header_bytes]);
-                cells.clear();
-                cells.extend(
-                    message[header_bytes..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-                );
-                sink.write_foxglove(&cells_topic, stamp, &cloud.cloud(&header, &cells), &mut encoded);
-                if let Some(transform) = sensor_transform(&header) {
-                    sink.write_foxglove(&pose_topic, stamp, &transform, &mut encoded);
+                if write_radio {
+                    sink.write(topic, stamp, &message)?;
+                    cells.clear();
+                    cells.extend(
+                        message[header_bytes..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+                    );
+                    sink.write_foxglove(&cells_topic, stamp, &cloud.cloud(&header, &cells), &mut encoded);
+                    if let Some(transform) = sensor_transform(&header) {
+                        sink.write_foxglove(&pose_topic, stamp, &transform, &mut encoded);
+                    }
                 }
                 sink.summary.frames += 1;
                 first_and_last = Some(match first_and_last {
@@ -601,14 +739,44 @@ pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> 
                 }
             }
         }
-        if options.duration.is_some_and(|d| started.elapsed() >= d) {
+        sink.flush_if_due()?;
+        shown.frames = sink.summary.frames;
+        shown.messages = sink.summary.messages.values().sum();
+        shown.bytes = sink.summary.bytes_in;
+        shown.lost = first_and_last.map_or(0, |(first, last)| (last - first + 1).saturating_sub(shown.frames));
+        ticker.tick(&mut shown);
+        if options.duration.is_some_and(|d| ticker.elapsed() >= d) {
             break;
         }
+        if !missing.is_empty() && last_attach_look.elapsed() >= ATTACH_PERIOD {
+            last_attach_look = Instant::now();
+            let mut still_missing = Vec::new();
+            for kind in missing {
+                match open_source(&node, &options.prefix, kind)? {
+                    Some(source) => {
+                        let service = service_name(&options.prefix, kind.suffix());
+                        sink.add_native(&options.prefix, kind)?;
+                        let after_s = ticker.elapsed().as_secs_f64();
+                        ticker.observer().notice(&format!(
+                            "{service} appeared {after_s:.1} s after the recording started: recorded from now on"
+                        ));
+                        // Before the radio frame, which stays last.
+                        let at = sources.len() - 1;
+                        sources.insert(at, source);
+                        topics.insert(at, service.clone());
+                        sink.summary.attached_late.push(service);
+                    }
+                    None => still_missing.push(kind),
+                }
+            }
+            missing = still_missing;
+        }
         if !received && node.wait(Duration::from_millis(1)).is_err() {
+            sink.summary.interrupted = true;
             break;
         }
     }
-    sink.summary.seconds = started.elapsed().as_secs_f64();
+    sink.summary.seconds = ticker.elapsed().as_secs_f64();
     if let Some((first, last)) = first_and_last {
         sink.summary.frames_lost = (last - first + 1).saturating_sub(sink.summary.frames);
     }
@@ -618,21 +786,85 @@ pub fn record(options: &RecordOptions) -> Result<RecordSummary, RecordingError> 
         ("frames".to_string(), sink.summary.frames.to_string()),
         ("frames_lost".to_string(), sink.summary.frames_lost.to_string()),
         ("raw".to_string(), options.raw.to_string()),
-        ("recorder".to_string(), concat!("rascene ", env!("CARGO_PKG_VERSION")).to_string()),
+        ("recorder".to_string(), recorder_name()),
     ]);
     sink.writer
-        .write_metadata(&mcap::records::Metadata { name: "rascene.recording".to_string(), metadata })
+        .write_metadata(&mcap::records::Metadata { name: METADATA_NAME.to_string(), metadata })
         .map_err(|e| sink.mcap_error(e))?;
     sink.finish()
 }
 
+/// The metadata record of a recording.
+pub const METADATA_NAME: &str = "rascene.recording";
+
+/// This build, as it names itself in the files it writes.
+pub fn recorder_name() -> String {
+    format!("rascene {}", crate::version::long())
+}
+
 /// How fast `rascene replay` publishes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ReplayRate {
-    /// At the pace the messages were recorded (their log times).
-    Recorded,
+    /// At the pace the messages were recorded (their log times), `speed` times faster (0.5: half
+    /// as fast).
+    Paced { speed: f64 },
     /// As fast as possible. Subscribers that do not keep up lose samples, as with the daemon.
     Max,
+}
+
+impl ReplayRate {
+    pub const RECORDED: ReplayRate = ReplayRate::Paced { speed: 1.0 };
+    /// The accepted `--rate` factors.
+    pub const SPEEDS: std::ops::RangeInclusive<f64> = 0.01..=100.0;
+}
+
+/// How far a record, replay or recovery has come, for a progress line.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Progress {
+    /// Radio frames (recorded, replayed or reprocessed).
+    pub frames: u64,
+    /// Messages written or published...
+    pub messages: u64,
+    /// ...of these many (one pass of a replay).
+    pub of_messages: Option<u64>,
+    /// Message bytes.
+    pub bytes: u64,
+    /// Radio frames missing from the sequence.
+    pub lost: u64,
+    pub elapsed: Duration,
+}
+
+/// How often [`Progress`] is reported.
+pub const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
+
+/// Calls `report` at most every [`PROGRESS_PERIOD`].
+struct ProgressTicker<'a> {
+    observer: &'a mut dyn Observer,
+    started: Instant,
+    last: Instant,
+}
+
+impl<'a> ProgressTicker<'a> {
+    fn new(observer: &'a mut dyn Observer) -> Self {
+        let now = Instant::now();
+        ProgressTicker { observer, started: now, last: now }
+    }
+
+    fn tick(&mut self, progress: &mut Progress) {
+        if self.last.elapsed() >= PROGRESS_PERIOD {
+            self.last = Instant::now();
+            progress.elapsed = self.started.elapsed();
+            self.observer.progress(progress);
+        }
+    }
+
+    fn observer(&mut self) -> &mut dyn Observer {
+        &mut *self.observer
+    }
+
+    fn elapsed(&self) -> Duration {
+        self.started.elapsed()
+    }
 }
 
 /// Which calibration reprocessed frames get.
@@ -659,7 +891,11 @@ pub struct ReplayOptions {
     pub input: PathBuf,
     pub prefix: String,
     pub rate: ReplayRate,
+    /// Start again at the end, until interrupted.
+    pub repeat: bool,
     pub reprocess: Option<Reprocess>,
+    /// Skip damaged chunks instead of stopping at the first.
+    pub salvage: bool,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -671,6 +907,16 @@ pub struct ReplaySummary {
     /// ...on these services.
     pub reprocessed_into: Vec<String>,
     pub seconds: f64,
+    /// The native messages of one pass over the recording...
+    pub messages_per_pass: u64,
+    /// ...and those this replay went through (published, or reprocessed), over every pass.
+    pub messages: u64,
+    /// Passes begun (more than one with `repeat`).
+    pub passes: u64,
+    /// SIGINT or SIGTERM ended it before the end of the recording.
+    pub interrupted: bool,
+    /// What the first pass found missing or damaged.
+    pub read: ReadReport,
 }
 
 /// Publishes recorded messages (header then payload bytes) as samples of one service.
@@ -725,10 +971,10 @@ fn create_sink(prefix: &str, kind: NativeKind, max_message: usize) -> Result<Box
     }
 }
 
-/// A recording, mapped.
+/// A recording, read pass by pass ([`RecordingReader`]).
 pub struct Recording {
     path: PathBuf,
-    map: memmap2::Mmap,
+    mode: ReadMode,
     /// [`Recording::native_kind`] per channel id, checked once.
     kinds: std::cell::RefCell<HashMap<u16, Option<NativeKind>>>,
 }
@@ -743,23 +989,31 @@ pub struct NativeChannel {
 }
 
 impl Recording {
+    /// Opens `path` for strict reading: a damaged chunk is an error.
     pub fn open(path: &Path) -> Result<Recording, RecordingError> {
-        let file = File::open(path).map_err(|source| RecordingError::Io { path: path.to_path_buf(), source })?;
-        // SAFETY: the file is only read; a recording truncated by another process while it is
-        // mapped would fault the reader, which is the documented behaviour of replaying a
-        // file that is still being written (record finishes the file before it exits).
-        let map = unsafe { memmap2::Mmap::map(&file) }
-            .map_err(|source| RecordingError::Io { path: path.to_path_buf(), source })?;
-        Ok(Recording { path: path.to_path_buf(), map, kinds: Default::default() })
+        Recording::open_with(path, ReadMode::Strict)
+    }
+
+    pub fn open_with(path: &Path, mode: ReadMode) -> Result<Recording, RecordingError> {
+        RecordingReader::open(path, mode)?;
+        Ok(Recording { path: path.to_path_buf(), mode, kinds: Default::default() })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Hands every message, in file order (the order they were recorded in), to `visit`, until
+    /// the end or until it breaks; the report says what was missing or damaged.
+    pub fn for_each_message(
+        &self,
+        visit: impl FnMut(&mcap::Message<'_>) -> Result<ControlFlow<()>, RecordingError>,
+    ) -> Result<ReadReport, RecordingError> {
+        RecordingReader::open(&self.path, self.mode)?.for_each_message(visit)
     }
 
     fn format_error(&self, detail: String) -> RecordingError {
         RecordingError::Format { path: self.path.clone(), detail }
-    }
-
-    /// Every message in file order (the order they were recorded in).
-    pub fn messages(&self) -> Result<mcap::MessageStream<'_>, RecordingError> {
-        mcap::MessageStream::new(&self.map).map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })
     }
 
     /// The kind of a native channel, checking (once per channel) that its schema is this
@@ -793,29 +1047,37 @@ impl Recording {
     /// The daemon configuration the recording's raw frames were processed with: its first
     /// `<prefix>/config` message (the processing sections; the rest takes its defaults).
     pub fn processing_config(&self) -> Result<crate::config::DaemonConfig, RecordingError> {
-        for message in self.messages()? {
-            let message = message.map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+        let text = self.recorded_config_text()?.ok_or_else(|| {
+            self.format_error(
+                "holds no configuration (<prefix>/config; recorded by an older rascene?): pass --config".into(),
+            )
+        })?;
+        crate::config::DaemonConfig::from_toml_str(&text)
+            .map_err(|e| self.format_error(format!("the recorded configuration: {e}")))
+    }
+
+    /// The TOML text of the first `<prefix>/config` message, if any.
+    pub fn recorded_config_text(&self) -> Result<Option<String>, RecordingError> {
+        let mut text = None;
+        self.for_each_message(|message| {
             if self.native_kind(&message.channel)? != Some(NativeKind::Config) {
-                continue;
+                return Ok(ControlFlow::Continue(()));
             }
             let header_size = std::mem::size_of::<ConfigHeader>();
-            let text =
+            let toml =
                 message.data.get(header_size..).and_then(|bytes| std::str::from_utf8(bytes).ok()).ok_or_else(|| {
                     self.format_error(format!("{}: not a configuration message", message.channel.topic))
                 })?;
-            return crate::config::DaemonConfig::from_toml_str(text)
-                .map_err(|e| self.format_error(format!("{}: the recorded configuration: {e}", message.channel.topic)));
-        }
-        Err(self.format_error(
-            "holds no configuration (<prefix>/config; recorded by an older rascene?): pass --config".into(),
-        ))
+            text = Some(toml.to_string());
+            Ok(ControlFlow::Break(()))
+        })?;
+        Ok(text)
     }
 
     /// The native channels, with their message counts and largest message (one pass).
-    pub fn native_channels(&self) -> Result<Vec<NativeChannel>, RecordingError> {
+    pub fn native_channels(&self) -> Result<(Vec<NativeChannel>, ReadReport), RecordingError> {
         let mut channels: BTreeMap<u16, NativeChannel> = BTreeMap::new();
-        for message in self.messages()? {
-            let message = message.map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+        let report = self.for_each_message(|message| {
             let channel = match channels.get_mut(&message.channel.id) {
                 Some(channel) => channel,
                 None => match self.native_kind(&message.channel)? {
@@ -825,13 +1087,14 @@ impl Recording {
                         messages: 0,
                         max_message_bytes: 0,
                     }),
-                    None => continue,
+                    None => return Ok(ControlFlow::Continue(())),
                 },
             };
             channel.messages += 1;
             channel.max_message_bytes = channel.max_message_bytes.max(message.data.len());
-        }
-        Ok(channels.into_values().collect())
+            Ok(ControlFlow::Continue(()))
+        })?;
+        Ok((channels.into_values().collect(), report))
     }
 }
 
@@ -988,10 +1251,13 @@ impl Reprocessor {
     }
 }
 
-/// Replays `options.input` on `options.prefix`'s services until its end, or SIGINT or SIGTERM.
-pub fn replay(options: &ReplayOptions) -> Result<ReplaySummary, RecordingError> {
-    let recording = Recording::open(&options.input)?;
-    let channels = recording.native_channels()?;
+/// Replays `options.input` on `options.prefix`'s services until its end (with `repeat`, until
+/// interrupted), or SIGINT or SIGTERM. The whole file is read, and its damage found, before the
+/// first message is published.
+pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<ReplaySummary, RecordingError> {
+    let mode = if options.salvage { ReadMode::Salvage } else { ReadMode::Strict };
+    let recording = Recording::open_with(&options.input, mode)?;
+    let (channels, read) = recording.native_channels()?;
     let has = |kind| channels.iter().any(|c| c.kind == kind);
     let mut reprocessor = match &options.reprocess {
         Some(_) if !has(NativeKind::Raw) => {
@@ -1019,7 +1285,8 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplaySummary, RecordingError> 
     };
     // Per recorded topic: the publisher, and the service it publishes on.
     let mut sinks: HashMap<String, (Box<dyn NativeSink>, String)> = HashMap::new();
-    let mut summary = ReplaySummary::default();
+    let mut summary =
+        ReplaySummary { messages_per_pass: channels.iter().map(|c| c.messages).sum(), read, ..Default::default() };
     for channel in &channels {
         if replaced(channel.kind) {
             continue;
@@ -1037,39 +1304,69 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplaySummary, RecordingError> 
         .create::<ipc::Service>()
         .map_err(|e| iceoryx_error(&options.prefix, "cannot create the iceoryx2 node", &e))?;
 
-    let started = Instant::now();
-    let mut first_log_time = None;
-    for message in recording.messages()? {
-        let message = message.map_err(|source| RecordingError::Mcap { path: options.input.clone(), source })?;
-        let Some(kind) = recording.native_kind(&message.channel)? else { continue };
-        if options.rate == ReplayRate::Recorded {
-            let first = *first_log_time.get_or_insert(message.log_time);
-            let due = started + Duration::from_nanos(message.log_time.saturating_sub(first));
-            while let Some(left) = due.checked_duration_since(Instant::now()) {
-                if node.wait(left.min(Duration::from_millis(100))).is_err() {
-                    summary.seconds = started.elapsed().as_secs_f64();
-                    return Ok(summary);
+    let mut ticker = ProgressTicker::new(observer);
+    let mut shown = Progress { of_messages: Some(summary.messages_per_pass), ..Default::default() };
+    // The pace's origin: the instant the first message of the recording is due, and its log time.
+    let mut pace: Option<(Instant, u64)> = None;
+    // Added to a pass's log times (repeat): the next pass starts after the last message, one gap
+    // later (the largest between two messages, at most 1 s: the frame period of a steady run).
+    let mut pass_offset_ns = 0u64;
+    'passes: loop {
+        summary.passes += 1;
+        shown.messages = 0;
+        let (mut last_log_time, mut previous_log_time) = (0u64, None::<u64>);
+        let mut gap_ns = 0u64;
+        recording.for_each_message(|message| {
+            let Some(kind) = recording.native_kind(&message.channel)? else { return Ok(ControlFlow::Continue(())) };
+            if let Some(previous) = previous_log_time {
+                gap_ns = gap_ns.max(message.log_time.saturating_sub(previous).min(1_000_000_000));
+            }
+            previous_log_time = Some(message.log_time);
+            last_log_time = message.log_time;
+            if let ReplayRate::Paced { speed } = options.rate {
+                let log_time = message.log_time + pass_offset_ns;
+                let (origin, first) = *pace.get_or_insert((Instant::now(), log_time));
+                let due = origin + Duration::from_nanos(log_time.saturating_sub(first)).div_f64(speed);
+                while let Some(left) = due.checked_duration_since(Instant::now()) {
+                    if node.wait(left.min(Duration::from_millis(100))).is_err() {
+                        summary.interrupted = true;
+                        return Ok(ControlFlow::Break(()));
+                    }
+                }
+            } else if node.wait(Duration::ZERO).is_err() {
+                summary.interrupted = true;
+                return Ok(ControlFlow::Break(()));
+            }
+            if let Some(r) = reprocessor.as_mut() {
+                match kind {
+                    NativeKind::Calibration => r.remember_calibration(&message.data)?,
+                    NativeKind::Raw => {
+                        r.reprocess(&message.data)?;
+                        summary.reprocessed += 1;
+                        shown.frames += 1;
+                    }
+                    _ => {}
                 }
             }
-        } else if node.wait(Duration::ZERO).is_err() {
-            break;
-        }
-        if let Some(r) = reprocessor.as_mut() {
-            match kind {
-                NativeKind::Calibration => r.remember_calibration(&message.data)?,
-                NativeKind::Raw => {
-                    r.reprocess(&message.data)?;
-                    summary.reprocessed += 1;
-                }
-                _ => {}
+            if let Some((sink, service)) = sinks.get(&message.channel.topic) {
+                sink.publish_bytes(&message.data)?;
+                *summary.published.get_mut(service).expect("counted with its sink") += 1;
+                shown.frames += u64::from(kind == NativeKind::RadioFrame);
             }
+            summary.messages += 1;
+            shown.messages += 1;
+            shown.bytes += message.data.len() as u64;
+            ticker.tick(&mut shown);
+            Ok(ControlFlow::Continue(()))
+        })?;
+        if summary.interrupted || !options.repeat || summary.messages_per_pass == 0 {
+            break 'passes;
         }
-        if let Some((sink, service)) = sinks.get(&message.channel.topic) {
-            sink.publish_bytes(&message.data)?;
-            *summary.published.get_mut(service).expect("counted with its sink") += 1;
+        if let Some((_, first)) = pace {
+            pass_offset_ns = (last_log_time + pass_offset_ns + gap_ns).saturating_sub(first);
         }
     }
-    summary.seconds = started.elapsed().as_secs_f64();
+    summary.seconds = ticker.elapsed().as_secs_f64();
     Ok(summary)
 }
 
@@ -1101,13 +1398,16 @@ pub enum FramePick {
 }
 
 /// The picked radio frame of a recording, with its recorded points.
-pub fn frame_from_recording(path: &Path, pick: FramePick) -> Result<FrameWithPoints, RecordingError> {
-    let recording = Recording::open(path)?;
+pub fn frame_from_recording(
+    path: &Path,
+    pick: FramePick,
+    mode: ReadMode,
+) -> Result<(FrameWithPoints, ReadReport), RecordingError> {
+    let recording = Recording::open_with(path, mode)?;
     let mut points: HashMap<u64, Vec<Point>> = HashMap::new();
     let mut radio_frames = 0u64;
     let mut picked: Option<FrameWithPoints> = None;
-    for message in recording.messages()? {
-        let message = message.map_err(|source| RecordingError::Mcap { path: path.to_path_buf(), source })?;
+    let report = recording.for_each_message(|message| {
         let bad =
             || recording.format_error(format!("{}: a message of {} bytes", message.channel.topic, message.data.len()));
         match recording.native_kind(&message.channel)? {
@@ -1116,7 +1416,7 @@ pub fn frame_from_recording(path: &Path, pick: FramePick) -> Result<FrameWithPoi
                 match &mut picked {
                     Some(frame) if frame.header.sequence == header.sequence => {
                         frame.points = Some(p);
-                        break;
+                        return Ok(ControlFlow::Break(()));
                     }
                     _ => {
                         points.insert(header.sequence, p);
@@ -1125,7 +1425,7 @@ pub fn frame_from_recording(path: &Path, pick: FramePick) -> Result<FrameWithPoi
             }
             // A frame's points are recorded near it, before or after: after the picked frame,
             // up to the next radio frame.
-            Some(NativeKind::RadioFrame) if picked.is_some() => break,
+            Some(NativeKind::RadioFrame) if picked.is_some() => return Ok(ControlFlow::Break(())),
             Some(NativeKind::RadioFrame) => {
                 let (header, cells) = split_message::<RadioFrameHeader, f32>(&message.data).ok_or_else(bad)?;
                 let chosen = match pick {
@@ -1135,21 +1435,65 @@ pub fn frame_from_recording(path: &Path, pick: FramePick) -> Result<FrameWithPoi
                 radio_frames += 1;
                 if chosen {
                     picked = Some(FrameWithPoints { points: points.remove(&header.sequence), header, cells });
+                } else {
+                    points.retain(|&sequence, _| sequence > header.sequence);
                 }
             }
             _ => {}
         }
-    }
+        Ok(ControlFlow::Continue(()))
+    })?;
     if let Some(frame) = picked {
-        return Ok(frame);
+        return Ok((frame, report));
     }
-    Err(recording.format_error(match pick {
-        FramePick::Index(k) => format!(
-            "--frame {k}: the recording holds {radio_frames} radio frames (0 to {})",
-            radio_frames.saturating_sub(1)
-        ),
-        FramePick::Sequence(s) => format!("--sequence {s}: no radio frame of that sequence among its {radio_frames}"),
-    }))
+    Err(recording.format_error(
+        match pick {
+            FramePick::Index(k) => format!(
+                "--frame {k}: the recording holds {radio_frames} radio frames (0 to {})",
+                radio_frames.saturating_sub(1)
+            ),
+            FramePick::Sequence(s) => {
+                format!("--sequence {s}: no radio frame of that sequence among its {radio_frames}")
+            }
+        } + &report.problems(path).map_or(String::new(), |p| format!(" ({p})")),
+    ))
+}
+
+/// The latest `<prefix>/status` (history 1: the last one published, by the daemon or by a
+/// replay), waiting up to `timeout` for the service and a sample.
+pub fn latest_status(prefix: &str, timeout: Duration) -> Result<DaemonStatus, RecordingError> {
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(|e| iceoryx_error(prefix, "cannot create the iceoryx2 node", &e))?;
+    let deadline = Instant::now() + timeout;
+    let mut source = loop {
+        if let Some(source) = open_source(&node, prefix, NativeKind::Status)? {
+            break source;
+        }
+        if Instant::now() >= deadline || node.wait(Duration::from_millis(50)).is_err() {
+            return Err(RecordingError::NoService {
+                service: service_name(prefix, STATUS_SERVICE),
+                hint: "is rascened (or a replay) running with this --prefix?",
+            });
+        }
+    };
+    let mut message = Vec::new();
+    let mut latest = None;
+    loop {
+        while source.receive_into(&mut message)?.is_some() {
+            latest = split_message::<DaemonStatus, u8>(&message).map(|(status, _)| status);
+        }
+        if let Some(status) = latest {
+            return Ok(status);
+        }
+        if Instant::now() >= deadline || node.wait(Duration::from_millis(20)).is_err() {
+            return Err(RecordingError::Setup(format!(
+                "no status on {} within {timeout:?}",
+                service_name(prefix, STATUS_SERVICE)
+            )));
+        }
+    }
 }
 
 /// The next radio frame the daemon publishes on `prefix` (or its latest, history 1), with its
