@@ -16,7 +16,7 @@ use std::ops::ControlFlow;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
-use mcap::read::{parse_record, ChannelAccumulator, ChunkReader};
+use mcap::read::{parse_record, ChannelAccumulator};
 use mcap::records::{op, Header, Metadata, Record};
 use mcap::{Message, MAGIC};
 
@@ -315,8 +315,8 @@ impl RecordingReader {
             Err(e) => Err(damage(format!("unreadable ({e})"))),
             Ok(()) => match parse_record(opcode, &body) {
                 Err(e) => Err(damage(format!("unparseable: {e}"))),
-                Ok(Record::Chunk { header, data }) => {
-                    let records = read_chunk(header, &data).map_err(damage)?;
+                Ok(Record::Chunk { header, .. }) => {
+                    let records = read_chunk(&header, &body).map_err(damage)?;
                     report.chunks += 1;
                     self.hand_out(records, report, visit).map_err(|e| damage(e.to_string()))
                 }
@@ -426,7 +426,7 @@ impl RecordingReader {
             return false;
         }
         match parse_record(op::CHUNK, &body) {
-            Ok(Record::Chunk { header, data }) => read_chunk(header, &data).is_ok(),
+            Ok(Record::Chunk { header, .. }) => read_chunk(&header, &body).is_ok(),
             _ => false,
         }
     }
@@ -446,16 +446,49 @@ enum HandedOut {
     Footer,
 }
 
-/// Every record of a chunk, decompressed and checked against the chunk's CRC before any is used.
-/// (A chunk written without a CRC, 0, has its decompression as its only check.)
-fn read_chunk(header: mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<Record<'static>>, String> {
-    let reader = ChunkReader::new(header, data).map_err(|e| e.to_string())?;
-    reader.map(|record| record.map(Record::into_owned)).collect::<Result<Vec<_>, _>>().map_err(|e| match e {
+/// Every record of a chunk (`body`: the chunk record's, `header` parsed from it), decompressed
+/// and checked against the chunk's CRC before any record in it is parsed: the lengths inside a
+/// damaged chunk are garbage, and would be taken for allocation sizes. (A chunk written without
+/// a CRC, 0, has its decompression and the bound on every length as its only checks.)
+fn read_chunk(header: &mcap::records::ChunkHeader, body: &[u8]) -> Result<Vec<Record<'static>>, String> {
+    if header.uncompressed_size > MAX_RECORD_BYTES {
+        return Err(format!("it claims {} bytes uncompressed", header.uncompressed_size));
+    }
+    // Nothing in the chunk can be longer than the chunk itself, compressed or not.
+    let limit = (body.len() as u64).max(header.uncompressed_size) as usize;
+    let mut reader = mcap::sans_io::LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(limit),
+    );
+    let mut prefix = [0u8; RECORD_PREFIX_BYTES as usize];
+    prefix[0] = op::CHUNK;
+    prefix[1..].copy_from_slice(&(body.len() as u64).to_le_bytes());
+    let mut input = [&prefix[..], body];
+    let mut records = Vec::new();
+    let describe = |e: mcap::McapError| match e {
         mcap::McapError::BadChunkCrc { saved, calculated } => {
             format!("its CRC is {calculated:#010x}, the chunk says {saved:#010x}")
         }
         e => format!("it does not decompress: {e}"),
-    })
+    };
+    while let Some(event) = reader.next_event() {
+        match event.map_err(describe)? {
+            mcap::sans_io::LinearReadEvent::ReadRequest(need) => {
+                let source = if input[0].is_empty() { 1 } else { 0 };
+                let n = need.min(input[source].len());
+                reader.insert(n).copy_from_slice(&input[source][..n]);
+                reader.notify_read(n);
+                input[source] = &input[source][n..];
+            }
+            mcap::sans_io::LinearReadEvent::Record { opcode, data } => {
+                records.push(parse_record(opcode, data).map_err(describe)?.into_owned());
+            }
+        }
+    }
+    Ok(records)
 }
 
 #[cfg(test)]
@@ -524,6 +557,32 @@ mod tests {
             previous = times.len();
         }
         assert_eq!(previous, 12, "the file cut in its summary holds every message");
+    }
+
+    #[test]
+    fn a_byte_flipped_anywhere_is_refused_or_skipped_and_never_yields_damaged_messages() {
+        let dir = tempfile::tempdir().unwrap();
+        let whole = dir.path().join("whole.mcap");
+        write(&whole, 12, 100_000, false, true);
+        let bytes = std::fs::read(&whole).unwrap();
+        let flipped = dir.path().join("flipped.mcap");
+        let mut refused = 0;
+        for at in (8..bytes.len() - 8).step_by(7) {
+            let mut damaged = bytes.clone();
+            damaged[at] ^= 0x5a;
+            std::fs::write(&flipped, &damaged).unwrap();
+            // `read` checks every message it is handed against what was written.
+            match read(&flipped, ReadMode::Strict) {
+                Ok(_) => {}
+                // (Reported where the file stops making sense: a flipped length shows at the
+                // record it points to.)
+                Err(RecordingError::Damaged { .. }) => refused += 1,
+                Err(e) => panic!("{at}: {e}"),
+            }
+            let (times, _) = read(&flipped, ReadMode::Salvage).unwrap();
+            assert!(times.windows(2).all(|w| w[0] < w[1]), "{at}: {times:?}");
+        }
+        assert!(refused > 0);
     }
 
     #[test]
