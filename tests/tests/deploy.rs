@@ -1,4 +1,5 @@
-//! The deploy/ pieces: the systemd unit passes `systemd-analyze verify`; the udev rules and the
+//! The deploy/ pieces: the systemd unit passes `systemd-analyze verify` and keeps its
+//! `systemd-analyze security` exposure at 2.0 or lower; the udev rules and the
 //! device-tree snippet name every device the driver opens, with buffers large enough; the
 //! daemon speaks sd_notify (READY, STATUS, WATCHDOG while frames flow, STOPPING) and logs JSON
 //! when asked.
@@ -51,6 +52,49 @@ fn the_unit_passes_systemd_analyze_verify() {
         "User=rascene",
     ] {
         assert!(text.contains(needed), "the unit lacks {needed}");
+    }
+}
+
+#[test]
+fn the_unit_keeps_its_systemd_analyze_security_exposure_at_most_2() {
+    // `--threshold` counts tenths: the exit status is 1 above an exposure of 2.0 (the unit's is 1.7).
+    let output = Command::new("systemd-analyze")
+        .args(["security", "--offline=yes", "--threshold=20"])
+        .arg(deploy("rascened.service"))
+        .output()
+        .expect("systemd-analyze runs (systemd's tools are part of the CI image)");
+    let table = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        output.status.success() && table.contains("Overall exposure level"),
+        "systemd-analyze security --threshold=20: {} (an exposure above 2.0?)\n{table}{stderr}",
+        output.status
+    );
+    // A lower score must not cost the daemon what it needs on the device.
+    let text = read("rascened.service");
+    for needed in [
+        "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK",
+        "LimitRTPRIO=90",
+        "LimitMEMLOCK=infinity",
+        "RestrictRealtime=no",
+        "SystemCallFilter=sched_setscheduler sched_setparam sched_setattr sched_setaffinity",
+        "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6",
+        "IPAddressAllow=localhost",
+        "ReadWritePaths=/dev/shm",
+        "RuntimeDirectory=rascene",
+    ] {
+        assert!(text.contains(needed), "the unit lacks {needed}");
+    }
+    // /sys is read-only but for the sync attributes of every u-dma-buf the driver opens, in either class.
+    let writable: Vec<&str> =
+        text.lines().filter_map(|l| l.strip_prefix("ReadWritePaths=")).flat_map(str::split_whitespace).collect();
+    let config = rascene_driver::linux::LinuxBackendConfig::default();
+    let buffers = std::iter::once(&config.tx_buffer).chain(&config.rx_buffers).chain(&config.comm_buffers);
+    for name in buffers {
+        for root in &config.sysfs_udmabuf_roots {
+            let entry = format!("-{}/{name}", root.display());
+            assert!(writable.contains(&entry.as_str()), "the unit lacks ReadWritePaths={entry}: {writable:?}");
+        }
     }
 }
 
