@@ -9,6 +9,7 @@ pub mod control;
 pub mod daemon;
 pub mod dsp;
 pub mod hardware;
+pub mod ipc_root;
 pub mod local_socket;
 pub mod outputs;
 pub mod payload;

@@ -237,6 +237,9 @@ fn run(cli: Cli) -> Result<(), String> {
         }
     }
     config.validate().map_err(|e| e.to_string())?;
+    // Before the board is touched: a root another user controls would fail the first
+    // publisher, after the board was set up.
+    rascened::ipc_root::check_root(&rascened::ipc_root::configured_root())?;
     let setup = if cli.sim {
         let scene = load_scene(&config, cli.scene.as_deref()).map_err(|e| e.to_string())?;
         info!(

@@ -30,12 +30,18 @@ pub(crate) fn setup_error(service: &str, what: &'static str, error: &dyn Debug) 
 }
 
 /// The daemon's iceoryx2 node (signals are the daemon's to handle) and the name of `service`.
+/// Its root must be the caller's own ([`crate::ipc_root`]): checked before (iceoryx2 says only
+/// `InternalError` about another user's) and after (a root made by another user in between).
 pub(crate) fn node_and_name(service: &str) -> Result<(Node<ipc::Service>, ServiceName), PublishError> {
     let name: ServiceName = service.try_into().map_err(|e| setup_error(service, "invalid service name", &e))?;
+    let root = crate::ipc_root::configured_root();
+    let unusable_root = |detail| PublishError::Setup { service: service.to_string(), what: "unusable root", detail };
+    crate::ipc_root::check_root(&root).map_err(unusable_root)?;
     let node = NodeBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| setup_error(service, "cannot create the iceoryx2 node", &e))?;
+    crate::ipc_root::check_root(&root).map_err(unusable_root)?;
     Ok((node, name))
 }
 

@@ -70,7 +70,14 @@ impl OfdmNumerology {
                 format!("a multiple of 4 from 4 to {max_valid} (fft_size - 2)"),
             ));
         }
-        check_range("numerology.cyclic_prefix", self.cyclic_prefix, 0, self.fft_size - 1, "samples")?;
+        // The cyclic prefix is the echo delay a symbol absorbs: the unambiguous range.
+        check_range(
+            "numerology.cyclic_prefix",
+            self.cyclic_prefix,
+            1,
+            self.fft_size - 1,
+            "samples (it sets the unambiguous range, grid.range_max_m's bound)",
+        )?;
         check_range("numerology.symbols_per_frame", self.symbols_per_frame, 1, MAX_SYMBOLS_PER_FRAME, "symbols")?;
         check_range("numerology.frame_rate_hz", self.frame_rate_hz, 0.1, 1000.0, "Hz")?;
         let burst_s = self.sensing_burst_duration_s();

@@ -1,6 +1,7 @@
 //! The service against another local client that holds connections open: on the device code
 //! path (`hwsim serve`) and under a descriptor limit, a flood of hung control connections
-//! neither stops sensing nor keeps the operator's `rascene status` from an answer.
+//! neither stops sensing nor keeps the operator's `rascene status` from an answer. An iceoryx2
+//! root another user owns or may write to is refused before the board is touched.
 //!
 //! Needs the `hwsim`, `rascened` and `rascene` binaries built (see `rascene_tests::processes`),
 //! and `python3` for the flooding clients.
@@ -198,4 +199,54 @@ fn a_partial_control_line_is_closed_after_the_idle_timeout() {
     assert!(started.elapsed() >= Duration::from_millis(500), "closed before the timeout: {:?}", started.elapsed());
     let (ok, text) = rascene_status(&socket);
     assert!(ok && text.contains("frames/s"), "{text}");
+}
+
+/// `rascened --sim --frames 3` in `dir`, whose `config/iceoryx2.toml` (iceoryx2's project-local
+/// configuration, which it reads first) sets the root path to `root`.
+fn daemon_with_iceoryx2_root(dir: &Path, root: &Path) -> std::process::Output {
+    std::fs::create_dir_all(dir.join("config")).unwrap();
+    std::fs::write(dir.join("config/iceoryx2.toml"), format!("[global]\nroot-path = \"{}/\"\n", root.display()))
+        .unwrap();
+    std::fs::write(dir.join("rascened.toml"), "[payload]\nenabled = false\n").unwrap();
+    Command::new(binary("rascened"))
+        .current_dir(dir)
+        .args(["--sim", "--frames", "3", "--config", "rascened.toml", "--service-prefix", &unique_prefix("iox-root")])
+        .output()
+        .expect("rascened runs")
+}
+
+#[test]
+fn an_iceoryx2_root_another_user_could_control_is_refused_with_its_path_and_the_fix() {
+    use std::os::unix::fs::PermissionsExt;
+    let scratch = ScratchDir::new("iceoryx2-root");
+    // Our own root, as iceoryx2 makes it: the daemon runs there.
+    let own = scratch.path().join("own-root");
+    let output = daemon_with_iceoryx2_root(scratch.path(), &own);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(own.join("services").is_dir(), "the services live in the configured root");
+
+    // Writable by everyone: refused before RF goes on, naming the path, the mode and the fix.
+    let open = scratch.path().join("open-root");
+    std::fs::create_dir(&open).unwrap();
+    std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let output = daemon_with_iceoryx2_root(scratch.path(), &open);
+    let said = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{said}");
+    assert!(said.contains(&format!("iceoryx2 root {}", open.display())) && said.contains("mode 0777"), "{said}");
+    assert!(said.contains("deploy/iceoryx2.toml") && !said.contains("RF on"), "{said}");
+
+    // Another user's (as root, this test can make one): refused, naming the owner.
+    if nix::unistd::geteuid().is_root() {
+        let theirs = scratch.path().join("their-root");
+        std::fs::create_dir(&theirs).unwrap();
+        std::fs::set_permissions(&theirs, std::fs::Permissions::from_mode(0o755)).unwrap();
+        nix::unistd::chown(&theirs, Some(nix::unistd::Uid::from_raw(65534)), None).unwrap();
+        let output = daemon_with_iceoryx2_root(scratch.path(), &theirs);
+        let said = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{said}");
+        assert!(
+            said.contains("belongs to") && said.contains("uid 65534") && said.contains("created it first"),
+            "{said}"
+        );
+    }
 }

@@ -74,8 +74,16 @@ impl GridConfig {
         }
         let bin = numerology.range_bin_m() / self.range_zero_padding as f64;
         let max_range = numerology.max_unambiguous_range_m();
-        check_range("grid.range_min_m", self.range_min_m, 0.0, max_range, "m")?;
-        check_range("grid.range_max_m", self.range_max_m, self.range_min_m, max_range, "m (and >= grid.range_min_m)")?;
+        let unambiguous =
+            format!("the unambiguous range of numerology.cyclic_prefix = {} samples", numerology.cyclic_prefix);
+        check_range("grid.range_min_m", self.range_min_m, 0.0, max_range, &format!("m ({unambiguous})"))?;
+        check_range(
+            "grid.range_max_m",
+            self.range_max_m,
+            self.range_min_m,
+            max_range,
+            &format!("m (from grid.range_min_m to {unambiguous})"),
+        )?;
         check_range("grid.azimuth_min_deg", self.azimuth_min_deg, -90.0, 90.0, "deg")?;
         check_range(
             "grid.azimuth_max_deg",
