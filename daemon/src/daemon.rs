@@ -477,7 +477,7 @@ impl Drop for Daemon {
 }
 
 /// The header fields every radio frame of `pipeline` shares.
-pub(crate) fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: bool) -> RadioFrameHeader {
+pub fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: bool) -> RadioFrameHeader {
     let g = pipeline.grid();
     let flags = if simulated { FLAG_SIMULATED } else { 0 } | if calibrated { FLAG_CALIBRATED } else { 0 };
     RadioFrameHeader {
@@ -666,7 +666,7 @@ pub(crate) fn measurement_flags(info: &FrameInfo) -> u64 {
 }
 
 /// What the pipeline reads of one frame.
-pub(crate) struct Measured<'a> {
+pub struct Measured<'a> {
     /// The Rx burst.
     pub rx: &'a [u8],
     /// The exact X the sensing symbols carried; `None`: the fill pattern.
@@ -678,7 +678,7 @@ pub(crate) struct Measured<'a> {
 /// derived outputs; `finish_header` completes the header (the pose) after the DSP. The outer
 /// error: the radio frame did not go out; the inner: a derived output did not. The daemon's
 /// processing thread and `rascene replay --reprocess` both go through here.
-pub(crate) fn process_and_publish(
+pub fn process_and_publish(
     pipeline: &mut Pipeline,
     publisher: &RadioFramePublisher,
     outputs: &mut Outputs,

@@ -1,4 +1,4 @@
-"""Reading the MCAP recordings of `rascene record` (`daemon/src/recording.rs`).
+"""Reading the MCAP recordings of `rascene record` (`cli/src/recording/`).
 
 A recording holds, per daemon service `<prefix>/<kind>`, a "native" channel: message encoding
 `rascene.repr-c` (the sample's `#[repr(C)]` user header, little-endian, immediately followed by

@@ -275,7 +275,7 @@ def test_point_array_and_voxel_cube() -> None:
 
 
 def ctypes_layout(cls: type[ctypes.Structure]) -> dict[str, Any]:
-    """The layout JSON of a ctypes mirror, as daemon/src/recording.rs writes it."""
+    """The layout JSON of a ctypes mirror, as cli/src/recording/ writes it."""
     scalars: dict[Any, str] = {
         ctypes.c_uint8: "u8", ctypes.c_uint16: "u16", ctypes.c_uint32: "u32",
         ctypes.c_uint64: "u64", ctypes.c_int16: "i16", ctypes.c_int32: "i32",

@@ -11,6 +11,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
+use rascene_cli::recording::{NativeKind, Recording};
 use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::radio_frame::{service_name, RadioFrameHeader, FLAG_SIMULATED, RADIO_FRAME_SERVICE};
 use rascene_proto::raw::{ConfigHeader, RawFrameHeader};
@@ -18,7 +19,6 @@ use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProce
 use rascene_tests::{unique_prefix, FrameSubscriber, ReceivedFrame};
 use rascened::config::DaemonConfig;
 use rascened::pipeline::Pipeline;
-use rascened::recording::{NativeKind, Recording};
 
 const FRAMES: u64 = 15;
 

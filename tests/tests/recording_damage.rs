@@ -13,9 +13,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use rascene_cli::recording::{info, ReadMode};
 use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProcess, ScratchDir};
 use rascene_tests::{unique_prefix, FrameSubscriber};
-use rascened::recording::{info, ReadMode};
 
 fn rascene(args: &[&str]) -> Output {
     Command::new(binary("rascene")).args(args).output().expect("rascene runs")

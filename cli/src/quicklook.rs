@@ -8,7 +8,7 @@
 //! recorded), the daemon's own CFAR detector with `[outputs.points]` defaults run on the
 //! frame. Title: sequence, time, flags, peak and noise floor, number of detections.
 //!
-//! Text is drawn with the vendored DejaVu Sans (`daemon/assets`): the device may have no fonts.
+//! Text is drawn with the vendored DejaVu Sans (`cli/assets`): the device may have no fonts.
 
 use std::fmt::Write as _;
 use std::sync::OnceLock;
@@ -20,8 +20,8 @@ use rascene_proto::points::Point;
 use rascene_proto::radio_frame::{RadioFrameHeader, FLAG_NAMES, FLAG_POSE_VALID, MAGIC, VERSION};
 use thiserror::Error;
 
-use crate::dsp::grid::{Grid, HeaderGridError};
-use crate::outputs::points::{PointDetector, PointsConfig};
+use rascened::dsp::grid::{Grid, HeaderGridError};
+use rascened::outputs::points::{PointDetector, PointsConfig};
 
 /// How the picture is drawn.
 #[derive(Debug, Clone, PartialEq)]
@@ -73,7 +73,7 @@ pub enum QuicklookError {
     BadCell { index: usize, r: usize, e: usize, a: usize, value: f32 },
     #[error("point {index} has a non-finite position or intensity: {point:?}")]
     BadPoint { index: usize, point: Point },
-    #[error("the vendored font daemon/assets/DejaVuSans.ttf does not load")]
+    #[error("the vendored font cli/assets/DejaVuSans.ttf does not load")]
     Font,
     #[error("drawing the quicklook: {0}")]
     Draw(String),

@@ -1,6 +1,6 @@
 //! `rascene`: talks to a running `rascened` over its control socket (`[control]`,
 //! `daemon/src/control.rs`): its status, and a few safe commands; records its services to MCAP,
-//! replays, inspects and recovers recordings (`daemon/src/recording/`, `proto/RECORDING.md`).
+//! replays, inspects and recovers recordings (`cli/src/recording/`, `proto/RECORDING.md`).
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -9,16 +9,16 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use rascene_cli::quicklook::{render_png, QuicklookOptions};
+use rascene_cli::recording::{
+    self, CalibrationChoice, FramePick, NativeKind, Observer, Progress, ReadMode, RecordOptions, ReplayOptions,
+    ReplayRate, Reprocess,
+};
 use rascene_proto::status::DaemonStatus;
 use rascened::args::integer;
 use rascened::config::DaemonConfig;
 use rascened::control::{ControlConfig, Reply, StatusReport};
 use rascened::local_socket::{check_server, user_runtime_dir};
-use rascened::quicklook::{render_png, QuicklookOptions};
-use rascened::recording::{
-    self, CalibrationChoice, FramePick, NativeKind, Observer, Progress, ReadMode, RecordOptions, ReplayOptions,
-    ReplayRate, Reprocess,
-};
 
 /// The Rascene user tool: the status and control of a running `rascened`, recordings of its
 /// services (record, replay, reprocess, info, recover) and quick pictures of its radio frames.

@@ -197,7 +197,7 @@ pub enum RecordingError {
     )]
     Damaged { path: PathBuf, offset: u64, chunk: Option<u64>, detail: String },
     #[error(transparent)]
-    Publish(#[from] crate::publisher::PublishError),
+    Publish(#[from] rascened::publisher::PublishError),
     #[error("{0}")]
     Setup(String),
 }
@@ -490,7 +490,7 @@ impl McapSink {
         let header = mcap::records::MessageHeader {
             channel_id: *channel_id,
             sequence: *sequence,
-            log_time: crate::stats::unix_time_ns(),
+            log_time: rascened::stats::unix_time_ns(),
             publish_time,
         };
         self.summary.bytes_in += data.len() as u64;
@@ -540,7 +540,7 @@ pub struct CellCloud {
 
 impl CellCloud {
     pub fn new(max_cells: usize, threshold_db: f32) -> Self {
-        let min_range_m = crate::outputs::points::PointsConfig::default().min_range_m as f32;
+        let min_range_m = rascened::outputs::points::PointsConfig::default().min_range_m as f32;
         CellCloud { max_cells, threshold_db, min_range_m, candidates: Vec::new() }
     }
 
@@ -686,7 +686,7 @@ pub fn record(options: &RecordOptions, observer: &mut dyn Observer) -> Result<Re
         sink.add_foxglove::<PointCloud>(&cells_topic)?;
         sink.add_foxglove::<FrameTransform>(&pose_topic)?;
     }
-    let started_unix_ns = crate::stats::unix_time_ns();
+    let started_unix_ns = rascened::stats::unix_time_ns();
 
     let mut ticker = ProgressTicker::new(observer);
     let mut last_attach_look = Instant::now();
@@ -799,7 +799,7 @@ pub const METADATA_NAME: &str = "rascene.recording";
 
 /// This build, as it names itself in the files it writes.
 pub fn recorder_name() -> String {
-    format!("rascene {}", crate::version::long())
+    format!("rascene {}", rascened::version::long())
 }
 
 /// How fast `rascene replay` publishes.
@@ -882,7 +882,7 @@ pub enum CalibrationChoice {
 /// with `None` the recorded one (`<prefix>/config`).
 #[derive(Debug, Clone)]
 pub struct Reprocess {
-    pub config: Option<crate::config::DaemonConfig>,
+    pub config: Option<rascened::config::DaemonConfig>,
     pub calibration: CalibrationChoice,
 }
 
@@ -924,7 +924,7 @@ trait NativeSink {
     fn publish_bytes(&self, message: &[u8]) -> Result<(), RecordingError>;
 }
 
-impl<T, H> NativeSink for crate::publisher::SamplePublisher<T, H>
+impl<T, H> NativeSink for rascened::publisher::SamplePublisher<T, H>
 where
     T: Pod + ZeroCopySend + Debug + 'static,
     H: Pod + Default + ZeroCopySend + Debug + 'static,
@@ -950,7 +950,7 @@ where
 }
 
 fn create_sink(prefix: &str, kind: NativeKind, max_message: usize) -> Result<Box<dyn NativeSink>, RecordingError> {
-    use crate::publisher::SamplePublisher;
+    use rascened::publisher::SamplePublisher;
     fn sink<T, H>(prefix: &str, kind: NativeKind, max_message: usize) -> Result<Box<dyn NativeSink>, RecordingError>
     where
         T: Pod + ZeroCopySend + Debug + 'static,
@@ -1046,13 +1046,13 @@ impl Recording {
 
     /// The daemon configuration the recording's raw frames were processed with: its first
     /// `<prefix>/config` message (the processing sections; the rest takes its defaults).
-    pub fn processing_config(&self) -> Result<crate::config::DaemonConfig, RecordingError> {
+    pub fn processing_config(&self) -> Result<rascened::config::DaemonConfig, RecordingError> {
         let text = self.recorded_config_text()?.ok_or_else(|| {
             self.format_error(
                 "holds no configuration (<prefix>/config; recorded by an older rascene?): pass --config".into(),
             )
         })?;
-        crate::config::DaemonConfig::from_toml_str(&text)
+        rascened::config::DaemonConfig::from_toml_str(&text)
             .map_err(|e| self.format_error(format!("the recorded configuration: {e}")))
     }
 
@@ -1100,9 +1100,9 @@ impl Recording {
 
 /// The pipeline and outputs of `rascene replay --reprocess`.
 struct Reprocessor {
-    pipeline: crate::pipeline::Pipeline,
-    publisher: crate::publisher::RadioFramePublisher,
-    outputs: crate::outputs::Outputs,
+    pipeline: rascened::pipeline::Pipeline,
+    publisher: rascened::publisher::RadioFramePublisher,
+    outputs: rascened::outputs::Outputs,
     template: RadioFrameHeader,
     numerology: rascene_proto::numerology::OfdmNumerology,
     choice: CalibrationChoice,
@@ -1124,7 +1124,7 @@ impl Reprocessor {
         let numerology = config.numerology.clone();
         let calibration = match (reprocess.calibration, &config.sensing.calibration_file) {
             (CalibrationChoice::Configured, Some(path)) => {
-                Some(crate::calibration::load(path, &numerology).map_err(RecordingError::Setup)?)
+                Some(rascened::calibration::load(path, &numerology).map_err(RecordingError::Setup)?)
             }
             (CalibrationChoice::Configured, None) => {
                 return Err(RecordingError::Setup(
@@ -1135,9 +1135,9 @@ impl Reprocessor {
         };
         let grid = config.grid.resolve(&numerology).map_err(|e| RecordingError::Setup(e.to_string()))?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
-        let point_spread = crate::dsp::point_spread::PointSpread::of_config(&config, &grid);
-        let mut tables = crate::outputs::OutputTables::new(&config.outputs, &grid, frame_period_ns, point_spread);
-        let pipeline = crate::pipeline::Pipeline::from_config(&config, grid, calibration.as_ref());
+        let point_spread = rascened::dsp::point_spread::PointSpread::of_config(&config, &grid);
+        let mut tables = rascened::outputs::OutputTables::new(&config.outputs, &grid, frame_period_ns, point_spread);
+        let pipeline = rascened::pipeline::Pipeline::from_config(&config, grid, calibration.as_ref());
         tables.describe_measurement(
             &numerology,
             config.sensing.schedule,
@@ -1145,8 +1145,8 @@ impl Reprocessor {
             calibration.as_ref(),
             String::new(),
         );
-        let template = crate::daemon::header_template(&pipeline, false, calibration.is_some());
-        let publisher = crate::publisher::RadioFramePublisher::new(prefix, pipeline.cells())?;
+        let template = rascened::daemon::header_template(&pipeline, false, calibration.is_some());
+        let publisher = rascened::publisher::RadioFramePublisher::new(prefix, pipeline.cells())?;
         let outputs = tables.into_outputs(prefix)?;
         let in_effect = (reprocess.calibration != CalibrationChoice::Recorded).then_some(0);
         Ok(Reprocessor {
@@ -1234,12 +1234,12 @@ impl Reprocessor {
         };
         header.flags = (raw.flags & !rascene_proto::radio_frame::FLAG_CALIBRATED)
             | if calibrated { rascene_proto::radio_frame::FLAG_CALIBRATED } else { 0 };
-        let measured = crate::daemon::Measured {
+        let measured = rascened::daemon::Measured {
             rx: &message[header_size..rx_end],
             sent: (raw.sent_symbols > 0).then_some(self.sent.as_slice()),
             clipped_samples: raw.clipped_samples,
         };
-        crate::daemon::process_and_publish(
+        rascened::daemon::process_and_publish(
             &mut self.pipeline,
             &self.publisher,
             &mut self.outputs,
