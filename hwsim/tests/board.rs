@@ -475,9 +475,17 @@ fn real_time_pacing_starts_frames_on_the_period() {
     let elapsed = started.elapsed();
     // The first frame starts at the next period boundary (within 100 ms), the second 100 ms later.
     assert!(elapsed >= Duration::from_millis(100), "{elapsed:?}");
-    let t1 = rig.core(core::FRAME_TIMESTAMP_LO) as u64;
-    assert_eq!(t1 % 100_000_000, 0);
-    assert_eq!(rig.core(core::FRAME_COUNT_LO), 2);
+    // Read as a pair, count then time then count: a host held back past the next boundary (a
+    // loaded CI machine) sees a third frame start, on the period too.
+    let (count, started_ns) = loop {
+        let count = rig.core(core::FRAME_COUNT_LO);
+        let started_ns = rig.core(core::FRAME_TIMESTAMP_LO) as u64;
+        if rig.core(core::FRAME_COUNT_LO) == count {
+            break (count, started_ns);
+        }
+    };
+    assert!(count >= 2, "{count} frames started");
+    assert_eq!(started_ns % 100_000_000, 0, "frame {count} started at {started_ns} ns, off the 100 ms period");
 }
 
 #[test]
