@@ -20,7 +20,7 @@ use rascene_proto::points::Point;
 use rascene_proto::radio_frame::{RadioFrameHeader, FLAG_NAMES, FLAG_POSE_VALID, MAGIC, VERSION};
 use thiserror::Error;
 
-use rascened::dsp::grid::{Grid, HeaderGridError};
+use rascene_dsp::grid::{Grid, HeaderGridError};
 use rascened::outputs::points::{PointDetector, PointsConfig};
 
 /// How the picture is drawn.

@@ -14,16 +14,16 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use rascene_driver::{Board, BoardConfig};
+use rascene_dsp::grid::{Grid, GridConfig};
+use rascene_dsp::pipeline::Pipeline;
+use rascene_dsp::tx::SensingWaveform;
+use rascene_dsp::window::RangeWindow;
 use rascene_hwsim::{Pacing, Scene, SimBoard, SimConfig};
 use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::schedule::FrameSchedule;
-use rascened::dsp::grid::{Grid, GridConfig};
-use rascened::dsp::tx::SensingWaveform;
-use rascened::dsp::window::RangeWindow;
 use rascened::outputs::points::{PointDetector, PointsConfig};
 use rascened::outputs::voxel_grid::{VoxelGridConfig, VoxelResampler};
-use rascened::pipeline::Pipeline;
 use rascened::sim_backend::{board_parts, rx_buffer};
 
 const TIMED_FRAMES: usize = 2000;

@@ -6,8 +6,8 @@ use std::hint::black_box;
 use std::mem::MaybeUninit;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use rascene_dsp::grid::GridConfig;
 use rascene_proto::numerology::OfdmNumerology;
-use rascened::dsp::grid::GridConfig;
 use rascened::outputs::points::{PointDetector, PointsConfig};
 use rascened::outputs::voxel_grid::{VoxelGridConfig, VoxelResampler};
 

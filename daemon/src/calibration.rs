@@ -27,7 +27,7 @@ use tracing::{info, warn};
 
 use crate::config::DaemonConfig;
 use crate::daemon::{BoardSetup, DaemonError};
-use crate::dsp::tx::SensingWaveform;
+use rascene_dsp::tx::SensingWaveform;
 
 pub const PAIRS: usize = ELEMENTS_PER_ARRAY * ELEMENTS_PER_ARRAY;
 

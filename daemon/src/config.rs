@@ -11,8 +11,12 @@ use rascene_proto::schedule::FrameSchedule;
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
-use crate::dsp::grid::GridConfig;
-use crate::dsp::window::RangeWindow;
+use rascene_dsp::grid::{Grid, GridConfig};
+use rascene_dsp::pipeline::Pipeline;
+use rascene_dsp::point_spread::PointSpread;
+use rascene_dsp::tx::SensingWaveform;
+use rascene_dsp::window::RangeWindow;
+use rascene_proto::calibration::CalibrationTable;
 
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -182,6 +186,32 @@ impl DaemonConfig {
                 ConfigError::out_of_range(format!("{file}: {key}"), value, accepted)
             }
         })
+    }
+
+    /// The pipeline of this configuration on `grid` (`self.grid` resolved), keeping the pairs'
+    /// CIRs when `[outputs.cir]` publishes them.
+    pub fn pipeline(&self, grid: Grid, calibration: Option<&CalibrationTable>) -> Pipeline {
+        let waveform = SensingWaveform::fill_pattern(&self.numerology);
+        let mut pipeline = Pipeline::new(
+            &self.numerology,
+            self.sensing.schedule,
+            &self.geometry(),
+            &waveform,
+            self.sensing.window,
+            grid,
+            calibration,
+        );
+        if self.outputs.cir.enabled {
+            pipeline.keep_pair_cirs();
+        }
+        pipeline
+    }
+
+    /// The point spread of this configuration's frames on `grid`, with `[outputs.points]`'s
+    /// sidelobe floor.
+    pub fn point_spread(&self, grid: &Grid) -> PointSpread {
+        let floor = self.outputs.points.sidelobe_floor();
+        PointSpread::new(&self.geometry(), &self.numerology, self.sensing.window, grid, floor)
     }
 
     pub fn geometry(&self) -> ArrayGeometry {

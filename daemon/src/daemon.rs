@@ -28,14 +28,14 @@ use tracing::{error, info, warn};
 
 use crate::config::DaemonConfig;
 use crate::control::ControlHandle;
-use crate::dsp::tx::SensingWaveform;
 use crate::outputs::{OutputTables, Outputs};
 use crate::payload::tx::{SensingBurst, SensingLane};
 use crate::payload::{Ingest, IngestError, IngestSnapshot, PayloadReceiver, TxCounters, TxScheduler, TxSnapshot};
-use crate::pipeline::Pipeline;
 use crate::pose::{PoseConfig, PoseSource, PoseSourceKind, ServicePoseSource};
 use crate::publisher::{PublishError, RadioFramePublisher};
 use crate::stats::Stats;
+use rascene_dsp::pipeline::Pipeline;
+use rascene_dsp::tx::SensingWaveform;
 use rascene_proto::calibration::CalibrationTable;
 use rascene_proto::Complex32;
 
@@ -223,7 +223,7 @@ impl Daemon {
         waveform.write_burst(&numerology, board.tx_samples_mut());
         let grid = config.grid.resolve(&numerology)?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
-        let point_spread = crate::dsp::point_spread::PointSpread::of_config(config, &grid);
+        let point_spread = config.point_spread(&grid);
         let mut output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns, point_spread);
         let calibration = match &config.sensing.calibration_file {
             Some(path) => {
@@ -239,7 +239,7 @@ impl Daemon {
             }
             None => None,
         };
-        let pipeline = Pipeline::from_config(config, grid, calibration.as_ref());
+        let pipeline = config.pipeline(grid, calibration.as_ref());
         output_tables.describe_measurement(
             &numerology,
             config.sensing.schedule,

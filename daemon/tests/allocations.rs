@@ -8,17 +8,17 @@ use std::mem::MaybeUninit;
 use std::time::Duration;
 
 use rascene_driver::{Board, BoardConfig};
+use rascene_dsp::grid::GridConfig;
+use rascene_dsp::pipeline::Pipeline;
+use rascene_dsp::tx::SensingWaveform;
+use rascene_dsp::window::RangeWindow;
 use rascene_hwsim::{Pacing, PointTarget, Scene, SimBoard, SimConfig};
 use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::radio_frame::RadioFrameHeader;
 use rascene_proto::schedule::FrameSchedule;
 use rascene_proto::Complex32;
-use rascened::dsp::grid::GridConfig;
-use rascened::dsp::tx::SensingWaveform;
-use rascened::dsp::window::RangeWindow;
 use rascened::outputs::{OutputTables, OutputsConfig};
-use rascened::pipeline::Pipeline;
 use rascened::publisher::RadioFramePublisher;
 use rascened::sim_backend::{board_parts, rx_buffer};
 
@@ -125,7 +125,7 @@ fn publishing_raw_frames_allocates_nothing() {
     let mut config = OutputsConfig::default();
     config.raw.enabled = true;
     let grid = pipeline.grid().clone();
-    let point_spread = rascened::dsp::point_spread::PointSpread::of_config(&Default::default(), &grid);
+    let point_spread = rascened::config::DaemonConfig::default().point_spread(&grid);
     let mut tables = OutputTables::new(&config, &grid, 100_000_000, point_spread);
     tables.describe_measurement(&numerology, FrameSchedule::OneHot, pipeline.fill_pattern_x(), None, String::new());
     let prefix = format!("rascene-test-{}-alloc-raw", std::process::id());

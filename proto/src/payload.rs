@@ -22,7 +22,7 @@
 //!   slope, then a smoothed, interpolated complex gain), equalises and hard-decides;
 //!   [`PacketRx`] parses the byte stream and checks both CRCs; [`PayloadReceiver`] is the two.
 //!
-//! The OFDM stage (IFFT, cyclic prefix, int16) is the daemon's (`daemon/src/dsp/tx.rs`): the
+//! The OFDM stage (IFFT, cyclic prefix, int16) is the daemon's (`dsp/src/tx.rs`): the
 //! symbols here are the X(k) of the valid subcarriers in ascending frequency, exactly what it
 //! places into FFT bins [`OfdmNumerology::fft_bin`].
 

@@ -16,6 +16,17 @@ use rascened::sim::open_sim_board;
 pub mod processes;
 
 /// A service prefix no other test (or process) uses.
+/// The simulated radio `rf` toward a target `off_boresight_deg` off the array normal (in the
+/// azimuth plane), as the link budget takes it.
+pub fn radio_link(rf: &rascene_hwsim::RfParams, off_boresight_deg: f64) -> rascene_dsp::link_budget::RadioLink {
+    rascene_dsp::link_budget::RadioLink {
+        element_tx_power_w: rf.element_tx_power_w(),
+        element_gain: rf.element_gain_toward(rascene_proto::geometry::direction(off_boresight_deg.to_radians(), 0.0)),
+        noise_temperature_k: rf.noise_temperature_k,
+        noise_figure_db: rf.noise_figure_db,
+    }
+}
+
 pub fn unique_prefix(test: &str) -> String {
     static NEXT: AtomicUsize = AtomicUsize::new(0);
     format!("rascene-test-{}-{test}-{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed))

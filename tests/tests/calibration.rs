@@ -7,6 +7,9 @@ use std::path::Path;
 use std::time::Duration;
 
 use rascene_driver::BoardConfig;
+use rascene_dsp::grid::Grid;
+use rascene_dsp::pipeline::Pipeline;
+use rascene_dsp::tx::SensingWaveform;
 use rascene_hwsim::{ImpairmentPreset, Scene};
 use rascene_proto::calibration::CalibrationTable;
 use rascene_proto::schedule::FrameSchedule;
@@ -15,9 +18,6 @@ use rascene_tests::{at, point_scene, test_config, FrameSubscriber};
 use rascened::calibration::{self, CalibrationStep};
 use rascened::config::DaemonConfig;
 use rascened::daemon::RunLimits;
-use rascened::dsp::grid::Grid;
-use rascened::dsp::tx::SensingWaveform;
-use rascened::pipeline::Pipeline;
 use rascened::sim::open_sim_board;
 
 fn scene_file(name: &str) -> Scene {

@@ -3,11 +3,11 @@
 
 use std::time::Duration;
 
+use rascene_dsp::link_budget::predicted_peak_snr_db;
+use rascene_dsp::window::RangeWindow;
 use rascene_hwsim::RfParams;
-use rascene_tests::{start_sim_daemon, test_config, FrameSubscriber};
+use rascene_tests::{radio_link, start_sim_daemon, test_config, FrameSubscriber};
 use rascened::daemon::RunLimits;
-use rascened::dsp::link_budget::predicted_peak_snr_db;
-use rascened::dsp::window::RangeWindow;
 
 /// Measured minus predicted peak-to-noise ratio, dB, of a 0 dBsm point on boresight at `range_m`.
 fn snr_error_db(range_m: f64) -> (f64, f64) {
@@ -24,8 +24,14 @@ fn snr_error_db(range_m: f64) -> (f64, f64) {
         noise += f.noise_power(1.5, &c, (1.5, 180.0, 180.0));
     }
     let measured = 10.0 * ((peak - noise) / noise).log10();
-    let predicted =
-        predicted_peak_snr_db(&config.numerology, &RfParams::default(), RangeWindow::Hann, 256, 0.0, range_m, 0.0);
+    let predicted = predicted_peak_snr_db(
+        &config.numerology,
+        &radio_link(&RfParams::default(), 0.0),
+        RangeWindow::Hann,
+        256,
+        0.0,
+        range_m,
+    );
     (measured, predicted)
 }
 

@@ -6,13 +6,13 @@
 
 use std::time::Duration;
 
+use rascene_dsp::link_budget::coded_snr_gain_db;
 use rascene_hwsim::RfParams;
 use rascene_proto::radio_frame::FLAG_ADC_CLIPPED;
 use rascene_proto::schedule::{Decoding, FrameSchedule};
 use rascene_tests::{start_sim_daemon, test_config, FrameSubscriber, ReceivedFrame};
 use rascened::config::DaemonConfig;
 use rascened::daemon::RunLimits;
-use rascened::dsp::link_budget::coded_snr_gain_db;
 
 const TARGET_RANGE_M: f64 = 5.0;
 
@@ -99,7 +99,7 @@ fn the_schedule_key_accepts_hadamard() {
 #[test]
 fn at_the_default_isolation_the_gain_holds_with_the_exact_sent_x() {
     // 40 dB isolation: the coded symbols carry the leakage of all 256 pairs. Dividing by the
-    // X(k) the int16 burst really sends (dsp/tx.rs) keeps the DAC's rounding, 86 dB down, out of
+    // X(k) the int16 burst really sends (dsp/src/tx.rs) keeps the DAC's rounding, 86 dB down, out of
     // the decoded pairs (with the ideal symbols it capped the gain at 3.7 dB). What remains
     // is the shared LO's phase noise on the 10-80 ps leakage paths, phi(t - tau) - phi(t).
     let mut rf = RfParams { adc_full_scale_dbm: 10.0, ..RfParams::default() };

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use nalgebra::Vector3;
+use rascene_dsp::link_budget::predicted_peak_snr_db;
 use rascene_hwsim::{RfParams, Scene};
 use rascene_proto::geometry::{spherical, ELEMENTS_PER_ARRAY};
 use rascene_proto::points::{
@@ -20,11 +21,10 @@ use rascene_proto::radio_frame::{
 };
 use rascene_proto::voxel_grid::{VoxelGridHeader, MAGIC, VERSION, VOXEL_GRID_SERVICE};
 use rascene_tests::processes::ScratchDir;
-use rascene_tests::{at, point_scene, start_sim_daemon, test_config};
+use rascene_tests::{at, point_scene, radio_link, start_sim_daemon, test_config};
 use rascened::calibration::{self, CalibrationStep};
 use rascened::config::DaemonConfig;
 use rascened::daemon::RunLimits;
-use rascened::dsp::link_budget::predicted_peak_snr_db;
 use rascened::outputs::voxel_grid::VoxelResampler;
 use rascened::sim::open_sim_board;
 
@@ -445,12 +445,11 @@ fn the_probability_of_detection_follows_the_threshold_for_a_steady_target() {
             let azimuth = -45.0 + 18.0 * i as f64;
             let at_0_dbsm = predicted_peak_snr_db(
                 &config.numerology,
-                &rf,
+                &radio_link(&rf, azimuth),
                 config.sensing.window,
                 ELEMENTS_PER_ARRAY * ELEMENTS_PER_ARRAY,
                 0.0,
                 range,
-                azimuth,
             );
             (range, azimuth, 0.0, snr_db - at_0_dbsm)
         })

@@ -18,7 +18,6 @@ use rascene_proto::raw::{ConfigHeader, RawFrameHeader};
 use rascene_tests::processes::{binary, wait_for_radio_frame_service, DaemonProcess, ScratchDir};
 use rascene_tests::{unique_prefix, FrameSubscriber, ReceivedFrame};
 use rascened::config::DaemonConfig;
-use rascened::pipeline::Pipeline;
 
 const FRAMES: u64 = 15;
 
@@ -122,7 +121,7 @@ fn assert_raw_frames_are_self_contained(path: &Path) -> usize {
     let config = config.expect("a recorded configuration");
     let default_geometry = ArrayGeometry::default_for_wavelength(config.numerology.wavelength_m());
     assert_eq!(config.geometry, Some(default_geometry), "the default geometry, written out");
-    let pipeline = Pipeline::from_config(&config, config.grid.resolve(&config.numerology).unwrap(), None);
+    let pipeline = config.pipeline(config.grid.resolve(&config.numerology).unwrap(), None);
     let fill_x = pipeline.fill_pattern_x();
     let n = &config.numerology;
     assert_eq!(fill_x.len(), n.symbols_per_frame * n.valid_subcarriers);

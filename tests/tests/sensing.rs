@@ -3,13 +3,13 @@
 
 use std::time::{Duration, Instant};
 
+use rascene_dsp::link_budget::{noise_power_from_median, predicted_peak_snr_db};
+use rascene_dsp::window::RangeWindow;
 use rascene_hwsim::{RfParams, Scene};
 use rascene_proto::radio_frame::{FLAG_ADC_CLIPPED, FLAG_POSE_VALID, FLAG_SIMULATED, MAGIC, VERSION};
-use rascene_tests::{at, point_scene, start_sim_daemon, test_config, FrameSubscriber};
+use rascene_tests::{at, point_scene, radio_link, start_sim_daemon, test_config, FrameSubscriber};
 use rascened::config::SimPacing;
 use rascened::daemon::RunLimits;
-use rascened::dsp::link_budget::{noise_power_from_median, predicted_peak_snr_db};
-use rascened::dsp::window::RangeWindow;
 
 const RECEIVE_TIMEOUT: Duration = Duration::from_secs(60);
 
@@ -89,8 +89,14 @@ fn peak_to_noise_at_5m_matches_the_radar_equation() {
         noise_power += noise_power_from_median(f.header.noise_floor as f64);
     }
     let measured_db = 10.0 * ((peak_power - noise_power) / noise_power).log10();
-    let predicted_db =
-        predicted_peak_snr_db(&config.numerology, &RfParams::default(), RangeWindow::Hann, 256, 0.0, 5.0, 0.0);
+    let predicted_db = predicted_peak_snr_db(
+        &config.numerology,
+        &radio_link(&RfParams::default(), 0.0),
+        RangeWindow::Hann,
+        256,
+        0.0,
+        5.0,
+    );
     eprintln!("peak-to-noise at 5 m: measured {measured_db:.2} dB, radar equation {predicted_db:.2} dB");
     assert!((measured_db - predicted_db).abs() <= 3.0, "measured {measured_db:.2} dB, predicted {predicted_db:.2} dB");
     drop(sim);

@@ -1100,7 +1100,7 @@ impl Recording {
 
 /// The pipeline and outputs of `rascene replay --reprocess`.
 struct Reprocessor {
-    pipeline: rascened::pipeline::Pipeline,
+    pipeline: rascene_dsp::pipeline::Pipeline,
     publisher: rascened::publisher::RadioFramePublisher,
     outputs: rascened::outputs::Outputs,
     template: RadioFrameHeader,
@@ -1135,9 +1135,9 @@ impl Reprocessor {
         };
         let grid = config.grid.resolve(&numerology).map_err(|e| RecordingError::Setup(e.to_string()))?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
-        let point_spread = rascened::dsp::point_spread::PointSpread::of_config(&config, &grid);
+        let point_spread = config.point_spread(&grid);
         let mut tables = rascened::outputs::OutputTables::new(&config.outputs, &grid, frame_period_ns, point_spread);
-        let pipeline = rascened::pipeline::Pipeline::from_config(&config, grid, calibration.as_ref());
+        let pipeline = config.pipeline(grid, calibration.as_ref());
         tables.describe_measurement(
             &numerology,
             config.sensing.schedule,

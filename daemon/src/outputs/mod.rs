@@ -33,10 +33,10 @@ use std::mem::MaybeUninit;
 use rascene_proto::{Complex32, ConfigError};
 use serde::{Deserialize, Serialize};
 
-use crate::dsp::grid::Grid;
-use crate::dsp::point_spread::PointSpread;
 use crate::publisher::{PublishError, SamplePublisher};
 use points::{PointDetector, PointsConfig};
+use rascene_dsp::grid::Grid;
+use rascene_dsp::point_spread::PointSpread;
 use voxel_grid::{VoxelGridConfig, VoxelResampler};
 use window::{FrameLayout, KeyframeWindow, WindowConfig};
 

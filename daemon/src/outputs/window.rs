@@ -19,8 +19,8 @@ use rascene_proto::window::{WindowHeader, WindowSlot, CONTENT_RADIO_FRAME, CONTE
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
-use crate::dsp::grid::Grid;
 use crate::outputs::voxel_grid::VoxelGridConfig;
+use rascene_dsp::grid::Grid;
 
 /// `[outputs.window]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -4,15 +4,15 @@ use std::hint::black_box;
 use std::mem::MaybeUninit;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use rascene_dsp::beamformer::{Beamformer, VirtualArray};
+use rascene_dsp::cir::CirExtractor;
+use rascene_dsp::grid::GridConfig;
+use rascene_dsp::pipeline::Pipeline;
+use rascene_dsp::tx::SensingWaveform;
+use rascene_dsp::window::RangeWindow;
 use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::schedule::FrameSchedule;
-use rascened::dsp::beamformer::{Beamformer, VirtualArray};
-use rascened::dsp::cir::CirExtractor;
-use rascened::dsp::grid::GridConfig;
-use rascened::dsp::tx::SensingWaveform;
-use rascened::dsp::window::RangeWindow;
-use rascened::pipeline::Pipeline;
 
 fn per_frame(c: &mut Criterion) {
     let numerology = OfdmNumerology::default();

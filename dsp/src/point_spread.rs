@@ -133,13 +133,6 @@ impl PointSpread {
         }
     }
 
-    /// The point spread of the frames the daemon configured by `config` makes on `grid`, with
-    /// `[outputs.points]`'s sidelobe floor.
-    pub fn of_config(config: &crate::config::DaemonConfig, grid: &Grid) -> Self {
-        let floor = config.outputs.points.sidelobe_floor();
-        PointSpread::new(&config.geometry(), &config.numerology, config.sensing.window, grid, floor)
-    }
-
     /// The default board's (default geometry and numerology, Hann window) on `grid`: for frames
     /// known only by their header (`rascene quicklook`).
     pub fn default_board(grid: &Grid, floor: f32) -> Self {
@@ -283,7 +276,7 @@ impl TwoWayPattern {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dsp::grid::GridConfig;
+    use crate::grid::GridConfig;
 
     fn spread() -> PointSpread {
         let grid = GridConfig::default().resolve(&OfdmNumerology::default()).unwrap();

@@ -574,7 +574,7 @@ mod tests {
     //! The factored path against a direct f64 evaluation of Eq. (3) on the virtual elements,
     //! for the default array and for arrays that stress the mirroring and the fallback.
     use super::*;
-    use crate::dsp::grid::GridConfig;
+    use crate::grid::GridConfig;
     use rascene_proto::numerology::OfdmNumerology;
 
     fn grid(azimuth: (f64, f64, f64), elevation: (f64, f64, f64)) -> Grid {

@@ -48,33 +48,42 @@
 //! burst really sends: the DAC rounding, 86 dB down, is one copy of every pair's channel that
 //! decoding does not average (with the ideal QPSK symbols the gain was 3.7 dB at 40 dB).
 
-use rascene_hwsim::RfParams;
-use rascene_proto::geometry::direction;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::schedule::CodeMatrix;
 use rascene_proto::{BOLTZMANN_J_PER_K, SPEED_OF_LIGHT_M_S};
 
 use super::window::RangeWindow;
 
-/// Predicted peak-to-noise power ratio, dB, of a point target `off_boresight_deg` off the
-/// array normal.
+/// What the radar equation needs of the radio, per element, toward one target: the radio's
+/// description (a board's datasheet, the simulator's `RfParams`) is the caller's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RadioLink {
+    /// Transmit power of one element, W.
+    pub element_tx_power_w: f64,
+    /// One element's gain toward the target (linear, Tx and Rx alike).
+    pub element_gain: f64,
+    /// Noise temperature T of the thermal noise k T F per hertz, K.
+    pub noise_temperature_k: f64,
+    pub noise_figure_db: f64,
+}
+
+/// Predicted peak-to-noise power ratio, dB, of a point target seen through `link`.
 pub fn predicted_peak_snr_db(
     numerology: &OfdmNumerology,
-    rf: &RfParams,
+    link: &RadioLink,
     window: RangeWindow,
     pairs: usize,
     rcs_dbsm: f64,
     range_m: f64,
-    off_boresight_deg: f64,
 ) -> f64 {
     let lambda = SPEED_OF_LIGHT_M_S / numerology.carrier_hz;
-    let gain = rf.element_gain_toward(direction(off_boresight_deg.to_radians(), 0.0));
+    let gain = link.element_gain;
     let sigma = 10f64.powf(rcs_dbsm / 10.0);
-    let received_w = rf.element_tx_power_w() * gain * gain * lambda * lambda * sigma
+    let received_w = link.element_tx_power_w * gain * gain * lambda * lambda * sigma
         / ((4.0 * std::f64::consts::PI).powi(3) * range_m.powi(4));
     let noise_w = BOLTZMANN_J_PER_K
-        * rf.noise_temperature_k
-        * 10f64.powf(rf.noise_figure_db / 10.0)
+        * link.noise_temperature_k
+        * 10f64.powf(link.noise_figure_db / 10.0)
         * numerology.occupied_bandwidth_hz();
     let v = numerology.valid_subcarriers as f64;
     let snr = received_w / noise_w
@@ -144,25 +153,18 @@ mod tests {
 
     #[test]
     fn default_budget_at_5_m() {
-        let snr = predicted_peak_snr_db(
-            &OfdmNumerology::default(),
-            &RfParams::default(),
-            RangeWindow::Hann,
-            256,
-            0.0,
-            5.0,
-            0.0,
-        );
+        // The simulator's default radio at boresight: 20 dBm over 16 elements, 5 dBi, NF 10 dB
+        // at the reference temperature.
+        let link = RadioLink {
+            element_tx_power_w: 0.1 / 16.0,
+            element_gain: 10f64.powf(0.5),
+            noise_temperature_k: rascene_proto::NOISE_REFERENCE_TEMPERATURE_K,
+            noise_figure_db: 10.0,
+        };
+        let n = OfdmNumerology::default();
+        let snr = predicted_peak_snr_db(&n, &link, RangeWindow::Hann, 256, 0.0, 5.0);
         assert!((snr - 36.6).abs() < 0.2, "{snr}");
-        let at_10 = predicted_peak_snr_db(
-            &OfdmNumerology::default(),
-            &RfParams::default(),
-            RangeWindow::Hann,
-            256,
-            0.0,
-            10.0,
-            0.0,
-        );
+        let at_10 = predicted_peak_snr_db(&n, &link, RangeWindow::Hann, 256, 0.0, 10.0);
         assert!((snr - at_10 - 12.04).abs() < 0.01);
     }
 

@@ -8,12 +8,11 @@ use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::schedule::FrameSchedule;
 
-use crate::config::DaemonConfig;
-use crate::dsp::beamformer::{Beamformer, FrameStatistics, VirtualArray};
-use crate::dsp::cir::CirExtractor;
-use crate::dsp::grid::Grid;
-use crate::dsp::tx::SensingWaveform;
-use crate::dsp::window::RangeWindow;
+use crate::beamformer::{Beamformer, FrameStatistics, VirtualArray};
+use crate::cir::CirExtractor;
+use crate::grid::Grid;
+use crate::tx::SensingWaveform;
+use crate::window::RangeWindow;
 
 /// Operations per frame ([`Pipeline::arithmetic_per_frame`]); FFTs counted as 5 N log2 N.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,26 +69,6 @@ impl Pipeline {
             keep_pair_cirs: false,
         };
         Pipeline { grid, cir, cir_setup, beamformer, virtual_cir }
-    }
-
-    /// The pipeline of `config` on `grid` (`config.grid` resolved), keeping the pairs' CIRs
-    /// when `[outputs.cir]` publishes them.
-    pub fn from_config(config: &DaemonConfig, grid: Grid, calibration: Option<&CalibrationTable>) -> Self {
-        let numerology = &config.numerology;
-        let waveform = SensingWaveform::fill_pattern(numerology);
-        let mut pipeline = Pipeline::new(
-            numerology,
-            config.sensing.schedule,
-            &config.geometry(),
-            &waveform,
-            config.sensing.window,
-            grid,
-            calibration,
-        );
-        if config.outputs.cir.enabled {
-            pipeline.keep_pair_cirs();
-        }
-        pipeline
     }
 
     /// Rebuilds the CIR extraction with `calibration` (a reload: allocates, takes a few ms, and
@@ -176,7 +155,7 @@ mod tests {
     //! The pipeline against an independent, direct evaluation of Eq. (3) on a small grid, on a
     //! burst synthesised here from exact per-pair delays (not by the simulator).
     use super::*;
-    use crate::dsp::grid::GridConfig;
+    use crate::grid::GridConfig;
     use rascene_proto::geometry::{direction, spherical};
     use rascene_proto::schedule::Decoding;
     use rascene_proto::{Complex64, SPEED_OF_LIGHT_M_S};

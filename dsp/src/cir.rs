@@ -457,7 +457,7 @@ fn walsh_hadamard(v: &mut [Complex32], offset: usize, stride: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dsp::grid::GridConfig;
+    use crate::grid::GridConfig;
     use rascene_proto::geometry::ArrayGeometry;
     use rascene_proto::modulation::tx_codes_per_unit;
 
