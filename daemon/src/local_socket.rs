@@ -77,11 +77,23 @@ pub fn bind(path: &Path, mode: u32, key: &str) -> Result<(std::os::unix::net::Un
         Err(e) if e.kind() == io::ErrorKind::NotFound => {}
         Err(e) => return Err(format!("cannot inspect: {e}")),
     }
-    let listener = std::os::unix::net::UnixListener::bind(path).map_err(|e| format!("cannot bind: {e}"))?;
-    // Between bind and chmod the file has the umask's permissions; the directory's
-    // permissions are what guards that instant.
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
-        .map_err(|e| format!("cannot set permissions {mode:#o}: {e}"))?;
+    // Bound and given its mode under a name of its own, then renamed into place: the socket
+    // appears at `path` listening, with its mode (between bind and listen a client gets
+    // ECONNREFUSED; between bind and chmod the file has the umask's permissions).
+    let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let staging = path.with_file_name(format!(".{file_name}.{}", std::process::id()));
+    let _ = std::fs::remove_file(&staging);
+    let listener = std::os::unix::net::UnixListener::bind(&staging)
+        .map_err(|e| format!("cannot bind {}: {e}", staging.display()))?;
+    let placed = std::fs::set_permissions(&staging, std::fs::Permissions::from_mode(mode))
+        .map_err(|e| format!("cannot set permissions {mode:#o}: {e}"))
+        .and_then(|()| {
+            std::fs::rename(&staging, path).map_err(|e| format!("cannot move the bound socket in place: {e}"))
+        });
+    if let Err(e) = placed {
+        let _ = std::fs::remove_file(&staging);
+        return Err(e);
+    }
     listener.set_nonblocking(true).map_err(|e| format!("cannot make non-blocking: {e}"))?;
     let meta = std::fs::symlink_metadata(path).map_err(|e| format!("cannot inspect after bind: {e}"))?;
     Ok((listener, SocketFile { path: path.to_path_buf(), identity: (meta.dev(), meta.ino()) }))
