@@ -11,8 +11,6 @@
 //! divided by the number of valid subcarriers; for the Hadamard schedule after decoding.
 //! Beamforming them by the seed paper's Eq. (3) with the array geometry gives the radio frame.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::radio_frame::RadioFrameHeader;
 
 /// "RASI".
@@ -23,11 +21,11 @@ pub const VERSION: u32 = 1;
 pub const CIR_SERVICE: &str = "cir";
 
 crate::described_struct! {
+    #[type_name("rascene::CirHeader")]
     /// The header of every CIR sample. 128 bytes, alignment 8, field order fixed. Bytes 8..96
     /// (sequence to orientation) are the radio frame's, at the same offsets.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::CirHeader")]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct CirHeader {
         /// [`MAGIC`].
         pub magic: u32,
@@ -135,10 +133,11 @@ mod tests {
         }
     }
 
+    #[cfg(feature = "ipc")]
     #[test]
     fn type_name_is_the_cross_language_one() {
         // SAFETY: type_name only returns the static string given to the derive.
-        let name = unsafe { <CirHeader as ZeroCopySend>::type_name() };
+        let name = unsafe { <CirHeader as iceoryx2::prelude::ZeroCopySend>::type_name() };
         assert_eq!(name, "rascene::CirHeader");
     }
 

@@ -101,27 +101,29 @@ impl<T: FieldType, const N: usize> FieldType for [T; N] {
     const COUNT: usize = T::COUNT * N;
 }
 
-/// Defines a `#[repr(C)]` message struct (deriving `ZeroCopySend`, whose type name it takes) and
-/// implements [`Described`] for it from the same field list, so the table cannot leave a field
-/// out or misstate a type:
+/// Defines a `#[repr(C)]` message struct with its cross-language type name (with the `ipc`
+/// feature it derives iceoryx2's `ZeroCopySend` under that name) and implements [`Described`] for
+/// it from the same field list, so the table cannot leave a field out or misstate a type:
 ///
 /// ```ignore
 /// described_struct! {
-///     #[repr(C)]
-///     #[derive(Debug, Clone, Copy, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 ///     #[type_name("rascene::Header")]
+///     #[repr(C)]
+///     #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 ///     pub struct Header { pub magic: u32, pub dims: [u32; 3] }
 /// }
 /// ```
 #[macro_export]
 macro_rules! described_struct {
     (
+        #[type_name($type_name:literal)]
         $(#[$meta:meta])*
         pub struct $name:ident {
             $($(#[$field_meta:meta])* pub $field:ident : $fty:ty),* $(,)?
         }
     ) => {
         $(#[$meta])*
+        #[cfg_attr(feature = "ipc", derive(iceoryx2::prelude::ZeroCopySend), type_name($type_name))]
         pub struct $name {
             $($(#[$field_meta])* pub $field: $fty),*
         }
@@ -129,8 +131,7 @@ macro_rules! described_struct {
         impl $crate::layout::Described for $name {
             fn layout() -> $crate::layout::StructLayout {
                 $crate::layout::StructLayout {
-                    // SAFETY: type_name only returns the static string given to the derive.
-                    type_name: unsafe { <$name as iceoryx2::prelude::ZeroCopySend>::type_name() },
+                    type_name: $type_name,
                     size: ::std::mem::size_of::<$name>(),
                     align: ::std::mem::align_of::<$name>(),
                     fields: vec![$($crate::layout::Field {

@@ -5,8 +5,6 @@
 //! event service of the same name is notified once per frame. Same QoS as the radio frame
 //! ([`crate::radio_frame::qos`]).
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::radio_frame::RadioFrameHeader;
 
 /// "RASP".
@@ -18,10 +16,10 @@ pub const VERSION: u32 = 2;
 pub const POINTS_SERVICE: &str = "points";
 
 crate::described_struct! {
+    #[type_name("rascene::Point")]
     /// One detection. 32 bytes, alignment 4, field order fixed.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::Point")]
+    #[derive(Debug, Clone, Copy, PartialEq, Default, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct Point {
         /// Sensor-frame position (x right, y boresight, z up), m.
         pub x_m: f32,
@@ -50,11 +48,11 @@ pub const POINT_FLAG_ELEVATION_EDGE: u32 = 1 << 1;
 pub const POINT_FLAG_RANGE_EDGE: u32 = 1 << 2;
 
 crate::described_struct! {
+    #[type_name("rascene::PointsHeader")]
     /// The header of every point cloud. 112 bytes, alignment 8, field order fixed. Bytes 8..96
     /// (sequence to orientation) are the radio frame's, at the same offsets.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::PointsHeader")]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct PointsHeader {
         /// [`MAGIC`].
         pub magic: u32,
@@ -155,10 +153,16 @@ mod tests {
         assert_eq!(offset_of!(PointsHeader, orientation_xyzw), offset_of!(RadioFrameHeader, orientation_xyzw));
     }
 
+    #[cfg(feature = "ipc")]
     #[test]
     fn type_names_are_the_cross_language_ones() {
         // SAFETY: type_name only returns the static string given to the derive.
-        let names = unsafe { (<Point as ZeroCopySend>::type_name(), <PointsHeader as ZeroCopySend>::type_name()) };
+        let names = unsafe {
+            (
+                <Point as iceoryx2::prelude::ZeroCopySend>::type_name(),
+                <PointsHeader as iceoryx2::prelude::ZeroCopySend>::type_name(),
+            )
+        };
         assert_eq!(names, ("rascene::Point", "rascene::PointsHeader"));
     }
 }

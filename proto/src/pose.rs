@@ -6,8 +6,6 @@
 //! each frame's pose from it. Either side may start first: both *open or create* the service
 //! with the QoS of [`qos`], so whichever comes second opens what the first created.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 /// "RAST" (stamped).
 pub const MAGIC: u32 = 0x5241_5354;
 pub const VERSION: u32 = 1;
@@ -40,11 +38,13 @@ pub mod qos {
 }
 
 /// The pose service's port factory.
+#[cfg(feature = "ipc")]
 pub type PoseService =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<iceoryx2::prelude::ipc::Service, StampedPose, ()>;
 
 /// Opens `name` (`<prefix>/pose`), or creates it when nobody has yet, with the QoS of [`qos`]:
 /// what a producer (and the daemon) calls, so that start order does not matter.
+#[cfg(feature = "ipc")]
 pub fn open_or_create_service(
     node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
     name: &iceoryx2::prelude::ServiceName,
@@ -64,8 +64,8 @@ pub fn open_or_create_service(
 /// The pose maps sensor-frame coordinates (x right, y boresight, z up) into the world frame:
 /// `world = position_m + orientation * sensor`, as the radio frame header's pose.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rascene::StampedPose")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(iceoryx2::prelude::ZeroCopySend), type_name("rascene::StampedPose"))]
 pub struct StampedPose {
     /// [`MAGIC`].
     pub magic: u32,
@@ -122,10 +122,11 @@ mod tests {
         }
     }
 
+    #[cfg(feature = "ipc")]
     #[test]
     fn type_name_is_the_cross_language_one() {
         // SAFETY: type_name only returns the static string given to the derive.
-        let name = unsafe { <StampedPose as ZeroCopySend>::type_name() };
+        let name = unsafe { <StampedPose as iceoryx2::prelude::ZeroCopySend>::type_name() };
         assert_eq!(name, "rascene::StampedPose");
     }
 }

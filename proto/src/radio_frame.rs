@@ -4,8 +4,6 @@
 //! magnitudes s(range, elevation, azimuth), linear amplitude), user header
 //! [`RadioFrameHeader`]; an event service of the same name is notified once per frame.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 pub const MAGIC: u32 = 0x5241_5343;
 pub const VERSION: u32 = 1;
 
@@ -83,10 +81,10 @@ pub fn service_name(prefix: &str, suffix: &str) -> String {
 }
 
 crate::described_struct! {
+    #[type_name("rascene::RadioFrameHeader")]
     /// The header of every radio frame. 144 bytes, alignment 8, field order fixed.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::RadioFrameHeader")]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct RadioFrameHeader {
         /// [`MAGIC`].
         pub magic: u32,
@@ -215,6 +213,7 @@ mod tests {
         }
     }
 
+    #[cfg(feature = "ipc")]
     #[test]
     fn type_name_is_the_cross_language_one() {
         // SAFETY: type_name only returns the static string given to the derive.

@@ -13,8 +13,6 @@
 //! The Rx burst, the X, the calibration and those sections are everything the pipeline reads:
 //! reprocessing them reproduces the radio frame bit for bit.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::radio_frame::{OutputQos, RadioFrameHeader};
 
 /// "RASR".
@@ -52,11 +50,11 @@ pub const CALIBRATION_QOS: OutputQos = OutputQos {
 };
 
 crate::described_struct! {
+    #[type_name("rascene::RawFrameHeader")]
     /// The header of every raw frame. 136 bytes, alignment 8, field order fixed. Bytes 8..96
     /// (sequence to orientation) are the radio frame's, at the same offsets.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::RawFrameHeader")]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct RawFrameHeader {
         /// [`MAGIC`].
         pub magic: u32,
@@ -136,10 +134,10 @@ impl RawFrameHeader {
 }
 
 crate::described_struct! {
+    #[type_name("rascene::ConfigHeader")]
     /// The header of `<prefix>/config`. 24 bytes, alignment 8, field order fixed.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::ConfigHeader")]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct ConfigHeader {
         /// [`CONFIG_MAGIC`].
         pub magic: u32,
@@ -167,10 +165,10 @@ impl Default for ConfigHeader {
 }
 
 crate::described_struct! {
+    #[type_name("rascene::CalibrationHeader")]
     /// The header of the calibration in effect. 40 bytes, alignment 8, field order fixed.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::CalibrationHeader")]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct CalibrationHeader {
         /// [`CALIBRATION_MAGIC`].
         pub magic: u32,

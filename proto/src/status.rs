@@ -6,8 +6,6 @@
 //! of `rascene status` (the control socket): frames/s, latency, drops by cause, board faults,
 //! RF state, temperature, payload counters.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::radio_frame::OutputQos;
 
 /// "RSTA".
@@ -39,10 +37,10 @@ pub const QOS: OutputQos = OutputQos {
 };
 
 crate::described_struct! {
+    #[type_name("rascene::DaemonStatus")]
     /// The daemon's figures at one instant. 216 bytes, alignment 8, field order fixed.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::DaemonStatus")]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct DaemonStatus {
         /// [`MAGIC`].
         pub magic: u32,

@@ -5,8 +5,6 @@
 //! [`VoxelGridHeader`]; an event service of the same name is notified once per frame. Same QoS
 //! as the radio frame ([`crate::radio_frame::qos`]).
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::radio_frame::RadioFrameHeader;
 
 /// "RASV".
@@ -17,11 +15,11 @@ pub const VERSION: u32 = 1;
 pub const VOXEL_GRID_SERVICE: &str = "voxel_grid";
 
 crate::described_struct! {
+    #[type_name("rascene::VoxelGridHeader")]
     /// The header of every voxel grid. 128 bytes, alignment 8, field order fixed. Bytes 8..96
     /// (sequence to orientation) are the radio frame's, at the same offsets.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-    #[type_name("rascene::VoxelGridHeader")]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct VoxelGridHeader {
         /// [`MAGIC`].
         pub magic: u32,
@@ -145,10 +143,11 @@ mod tests {
         }
     }
 
+    #[cfg(feature = "ipc")]
     #[test]
     fn type_name_is_the_cross_language_one() {
         // SAFETY: type_name only returns the static string given to the derive.
-        let name = unsafe { <VoxelGridHeader as ZeroCopySend>::type_name() };
+        let name = unsafe { <VoxelGridHeader as iceoryx2::prelude::ZeroCopySend>::type_name() };
         assert_eq!(name, "rascene::VoxelGridHeader");
     }
 

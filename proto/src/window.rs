@@ -6,8 +6,6 @@
 //! the same name is notified once per window, with its own, smaller QoS ([`QOS`]). One window
 //! holds the whole input of the seed paper's multi-frame network.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::radio_frame::OutputQos;
 
 /// The window's QoS. A window is several MiB (5 voxel grids: 2.5 MiB) and comes once per
@@ -39,8 +37,8 @@ pub const CONTENT_RADIO_FRAME: u32 = 2;
 /// One keyframe of a window. 280 bytes, alignment 8, field order fixed. Offsets 0 to 88 carry
 /// the fields of the radio frame header at its offsets 8 to 96.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rascene::WindowSlot")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(iceoryx2::prelude::ZeroCopySend), type_name("rascene::WindowSlot"))]
 pub struct WindowSlot {
     /// The keyframe's radio frame `sequence`.
     pub sequence: u64,
@@ -93,8 +91,8 @@ impl Default for WindowSlot {
 /// The header of every window. 4640 bytes, alignment 8, field order fixed. Bytes 8..96 are the
 /// reference (newest) keyframe's radio frame fields, at the radio frame header's offsets.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rascene::WindowHeader")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(iceoryx2::prelude::ZeroCopySend), type_name("rascene::WindowHeader"))]
 pub struct WindowHeader {
     /// [`MAGIC`].
     pub magic: u32,
@@ -231,11 +229,16 @@ mod tests {
         assert_eq!(offset_of!(WindowSlot, position_m) + 8, offset_of!(RadioFrameHeader, position_m));
     }
 
+    #[cfg(feature = "ipc")]
     #[test]
     fn type_names_are_the_cross_language_ones() {
         // SAFETY: type_name only returns the static string given to the derive.
-        let (header, slot) =
-            unsafe { (<WindowHeader as ZeroCopySend>::type_name(), <WindowSlot as ZeroCopySend>::type_name()) };
+        let (header, slot) = unsafe {
+            (
+                <WindowHeader as iceoryx2::prelude::ZeroCopySend>::type_name(),
+                <WindowSlot as iceoryx2::prelude::ZeroCopySend>::type_name(),
+            )
+        };
         assert_eq!((header, slot), ("rascene::WindowHeader", "rascene::WindowSlot"));
     }
 
