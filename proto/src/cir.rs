@@ -12,6 +12,9 @@
 //! Beamforming them by the seed paper's Eq. (3) with the array geometry gives the radio frame.
 
 use crate::radio_frame::RadioFrameHeader;
+// The derive names the trait unqualified.
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
 
 /// "RASI".
 pub const MAGIC: u32 = 0x5241_5349;

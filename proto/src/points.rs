@@ -6,6 +6,9 @@
 //! ([`crate::radio_frame::qos`]).
 
 use crate::radio_frame::RadioFrameHeader;
+// The derive names the trait unqualified.
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
 
 /// "RASP".
 pub const MAGIC: u32 = 0x5241_5350;

@@ -6,6 +6,10 @@
 //! each frame's pose from it. Either side may start first: both *open or create* the service
 //! with the QoS of [`qos`], so whichever comes second opens what the first created.
 
+// The derive names the trait unqualified.
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
+
 /// "RAST" (stamped).
 pub const MAGIC: u32 = 0x5241_5354;
 pub const VERSION: u32 = 1;

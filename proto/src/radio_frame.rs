@@ -4,6 +4,10 @@
 //! magnitudes s(range, elevation, azimuth), linear amplitude), user header
 //! [`RadioFrameHeader`]; an event service of the same name is notified once per frame.
 
+// The derive names the trait unqualified.
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
+
 pub const MAGIC: u32 = 0x5241_5343;
 pub const VERSION: u32 = 1;
 

@@ -14,6 +14,9 @@
 //! reprocessing them reproduces the radio frame bit for bit.
 
 use crate::radio_frame::{OutputQos, RadioFrameHeader};
+// The derive names the trait unqualified.
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
 
 /// "RASR".
 pub const MAGIC: u32 = 0x5241_5352;

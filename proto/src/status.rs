@@ -7,6 +7,9 @@
 //! RF state, temperature, payload counters.
 
 use crate::radio_frame::OutputQos;
+// The derive names the trait unqualified.
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
 
 /// "RSTA".
 pub const MAGIC: u32 = 0x5253_5441;

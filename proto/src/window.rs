@@ -7,6 +7,9 @@
 //! holds the whole input of the seed paper's multi-frame network.
 
 use crate::radio_frame::OutputQos;
+// The derive names the trait unqualified.
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
 
 /// The window's QoS. A window is several MiB (5 voxel grids: 2.5 MiB) and comes once per
 /// keyframe (2 s): a few consumers (the network, a recorder) with two buffered windows each,
