@@ -162,13 +162,14 @@ fn flipped_bytes_are_refused_with_their_chunk_and_offset_and_salvage_skips_just_
     let scratch = ScratchDir::new("recording-damage");
     let (mut daemon, prefix) = start_daemon(scratch.path(), "record-damage");
     let path = scratch.path().join("intact.mcap");
-    let recorded = succeeds(&["--prefix", &prefix, "record", "--frames", "12", "-o", path.to_str().unwrap()]);
-    assert!(recorded.contains("12 radio frames"), "{recorded}");
+    // 3 s: the status, published once a second, is in it at least twice.
+    let recorded = succeeds(&["--prefix", &prefix, "record", "--frames", "30", "-o", path.to_str().unwrap()]);
+    assert!(recorded.contains("30 radio frames"), "{recorded}");
 
     // An existing output is kept without --force, replaced with it.
     let refused = rascene(&["--prefix", &prefix, "record", "--frames", "2", "-o", path.to_str().unwrap()]);
     assert!(!refused.status.success() && text(&refused).contains("--force"), "{}", text(&refused));
-    assert_eq!(info(&path, ReadMode::Strict).unwrap().radio_frames.unwrap().frames, 12);
+    assert_eq!(info(&path, ReadMode::Strict).unwrap().radio_frames.unwrap().frames, 30);
     // --topics: only the services asked for.
     let subset = scratch.path().join("subset.mcap");
     succeeds(&[
@@ -194,6 +195,8 @@ fn flipped_bytes_are_refused_with_their_chunk_and_offset_and_salvage_skips_just_
     daemon.wait_exit(Duration::from_secs(10));
 
     let intact = info(&path, ReadMode::Strict).unwrap();
+    let statuses = intact.channels.iter().find(|c| c.topic.ends_with("/status")).map_or(0, |c| c.messages);
+    assert!(statuses >= 2, "{statuses} status messages in 3 s of recording");
 
     // A replay has no control socket: `rascene status` reads its published status instead, and
     // an interrupted replay says how far it came.
