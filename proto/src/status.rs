@@ -41,10 +41,9 @@ pub const QOS: OutputQos = OutputQos {
 
 crate::described_struct! {
     #[type_name("rascene::DaemonStatus")]
-    /// The daemon's figures at one instant. 216 bytes, alignment 8, field order fixed. As JSON
-    /// (`rascene status --json` without a control socket) a NaN temperature is `null`.
+    /// The daemon's figures at one instant. 216 bytes, alignment 8, field order fixed.
     #[repr(C)]
-    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize)]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct DaemonStatus {
         /// [`MAGIC`].
         pub magic: u32,

@@ -11,8 +11,7 @@ use serde::Serialize;
 
 use super::read::{ReadMode, ReadReport, RecordingReader};
 use super::{
-    create_output, recorder_name, write_options, NativeKind, Observer, Progress, ProgressTicker, RecordingError,
-    METADATA_NAME,
+    create_output, recorder_name, NativeKind, Observer, Progress, ProgressTicker, RecordingError, METADATA_NAME,
 };
 
 /// One channel of a recording.
@@ -52,7 +51,25 @@ pub struct RecordingInfo {
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     /// The recorded daemon configuration (`<prefix>/config`, with `record --raw`).
     pub configuration: Option<String>,
+    #[serde(serialize_with = "serialize_report")]
     pub read: ReadReport,
+}
+
+fn serialize_report<S: serde::Serializer>(report: &ReadReport, serializer: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeStruct;
+    let mut s = serializer.serialize_struct("ReadReport", 6)?;
+    s.serialize_field("file_bytes", &report.file_bytes)?;
+    s.serialize_field("chunks", &report.chunks)?;
+    s.serialize_field("complete", &report.complete)?;
+    s.serialize_field("cut_at", &report.cut_at)?;
+    s.serialize_field("cut_detail", &report.cut_detail)?;
+    let damaged: Vec<_> = report
+        .damaged
+        .iter()
+        .map(|d| serde_json::json!({"offset": d.offset, "chunk": d.chunk, "resumed_at": d.resumed_at, "detail": d.detail}))
+        .collect();
+    s.serialize_field("damaged", &damaged)?;
+    s.end()
 }
 
 impl RecordingInfo {
@@ -209,7 +226,13 @@ pub fn recover(
     let mut reader = RecordingReader::open(input, ReadMode::Salvage)?;
     let file = create_output(output, force)?;
     let mcap_error = |source| RecordingError::Mcap { path: output.to_path_buf(), source };
-    let mut writer = write_options().create(BufWriter::new(file)).map_err(mcap_error)?;
+    let mut writer = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .disable_seeking(true)
+        .profile(super::PROFILE)
+        .library(recorder_name())
+        .create(BufWriter::new(file))
+        .map_err(mcap_error)?;
     // Input channel id -> output channel id; input schema id -> output schema id.
     let mut channel_ids: HashMap<u16, u16> = HashMap::new();
     let mut schema_ids: HashMap<u16, u16> = HashMap::new();

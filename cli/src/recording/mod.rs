@@ -202,15 +202,6 @@ pub enum RecordingError {
     Setup(String),
 }
 
-/// The tool's iceoryx2 node: SIGINT and SIGTERM end its waits (`node.wait` fails), which is
-/// how record, replay and the live readers stop on Ctrl-C.
-fn tool_node(prefix: &str) -> Result<Node<ipc::Service>, RecordingError> {
-    NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(|e| iceoryx_error(prefix, "cannot create the iceoryx2 node", &e))
-}
-
 fn iceoryx_error(service: &str, what: &str, error: &dyn Debug) -> RecordingError {
     RecordingError::Iceoryx { service: service.to_string(), detail: format!("{what}: {error:?}") }
 }
@@ -354,17 +345,6 @@ fn open_source(
 /// closed and handed to the kernel this often, and a thread makes the kernel write it out.
 pub const DURABLE_PERIOD: Duration = Duration::from_secs(1);
 
-/// How every file the tool writes is written: zstd chunks with their CRCs, built in memory and
-/// written whole (`disable_seeking`), so a crash leaves complete chunks and at most a torn
-/// tail, never a chunk whose length the writer meant to patch in later.
-pub(crate) fn write_options() -> mcap::WriteOptions {
-    mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .disable_seeking(true)
-        .profile(PROFILE)
-        .library(recorder_name())
-}
-
 /// Creates `path` for writing, refusing an existing file unless `force`.
 pub fn create_output(path: &Path, force: bool) -> Result<File, RecordingError> {
     let mut options = std::fs::OpenOptions::new();
@@ -431,7 +411,14 @@ impl McapSink {
     fn create(path: &Path, force: bool) -> Result<McapSink, RecordingError> {
         let file = create_output(path, force)?;
         let sync = DurableSync::start(&file, path)?;
-        let writer = write_options()
+        // Chunks are built in memory and written whole (`disable_seeking`): a crash leaves
+        // complete chunks and at most a torn tail, never a chunk whose length the writer meant
+        // to patch in later.
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .disable_seeking(true)
+            .profile(PROFILE)
+            .library(recorder_name())
             .create(BufWriter::new(file))
             .map_err(|source| RecordingError::Mcap { path: path.to_path_buf(), source })?;
         Ok(McapSink {
@@ -646,7 +633,10 @@ const ATTACH_PERIOD: Duration = Duration::from_secs(1);
 /// (the outputs of a `replay --reprocess` started after the recording, say) are attached when
 /// they appear, with a notice.
 pub fn record(options: &RecordOptions, observer: &mut dyn Observer) -> Result<RecordSummary, RecordingError> {
-    let node = tool_node(&options.prefix)?;
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(|e| iceoryx_error(&options.prefix, "cannot create the iceoryx2 node", &e))?;
     let wanted = |kind: NativeKind| match &options.topics {
         Some(topics) => topics.contains(&kind),
         None => !kind.is_raw() || options.raw,
@@ -1309,7 +1299,10 @@ pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<Re
     if let Some(r) = &reprocessor {
         summary.reprocessed_into = r.services();
     }
-    let node = tool_node(&options.prefix)?;
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(|e| iceoryx_error(&options.prefix, "cannot create the iceoryx2 node", &e))?;
 
     let mut ticker = ProgressTicker::new(observer);
     let mut shown = Progress { of_messages: Some(summary.messages_per_pass), ..Default::default() };
@@ -1469,7 +1462,10 @@ pub fn frame_from_recording(
 /// The latest `<prefix>/status` (history 1: the last one published, by the daemon or by a
 /// replay), waiting up to `timeout` for the service and a sample.
 pub fn latest_status(prefix: &str, timeout: Duration) -> Result<DaemonStatus, RecordingError> {
-    let node = tool_node(prefix)?;
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(|e| iceoryx_error(prefix, "cannot create the iceoryx2 node", &e))?;
     let deadline = Instant::now() + timeout;
     let mut source = loop {
         if let Some(source) = open_source(&node, prefix, NativeKind::Status)? {
@@ -1503,7 +1499,10 @@ pub fn latest_status(prefix: &str, timeout: Duration) -> Result<DaemonStatus, Re
 /// The next radio frame the daemon publishes on `prefix` (or its latest, history 1), with its
 /// points when `<prefix>/points` exists.
 pub fn frame_from_service(prefix: &str, timeout: Duration) -> Result<FrameWithPoints, RecordingError> {
-    let node = tool_node(prefix)?;
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(|e| iceoryx_error(prefix, "cannot create the iceoryx2 node", &e))?;
     let no_daemon = || RecordingError::NoService {
         service: service_name(prefix, RADIO_FRAME_SERVICE),
         hint: "is rascened running with this --prefix (its publish.service_prefix)?",

@@ -33,7 +33,7 @@ pub enum ReadMode {
 }
 
 /// A chunk (or a stretch of the file) that could not be read.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Damage {
     /// The byte offset of the damaged record...
     pub offset: u64,
@@ -45,7 +45,7 @@ pub struct Damage {
 }
 
 /// What a pass over a recording found.
-#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ReadReport {
     pub file_bytes: u64,
     /// Intact chunks read.
