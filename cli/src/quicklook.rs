@@ -21,7 +21,7 @@ use rascene_proto::radio_frame::{RadioFrameHeader, FLAG_NAMES, FLAG_POSE_VALID, 
 use thiserror::Error;
 
 use rascene_dsp::grid::{Grid, HeaderGridError};
-use rascened::outputs::points::{PointDetector, PointsConfig};
+use rascene_dsp::points::{PointDetector, PointsConfig};
 
 /// How the picture is drawn.
 #[derive(Debug, Clone, PartialEq)]

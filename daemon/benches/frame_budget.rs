@@ -16,15 +16,15 @@ use std::time::{Duration, Instant};
 use rascene_driver::{Board, BoardConfig};
 use rascene_dsp::grid::{Grid, GridConfig};
 use rascene_dsp::pipeline::Pipeline;
+use rascene_dsp::points::{PointDetector, PointsConfig};
 use rascene_dsp::tx::SensingWaveform;
+use rascene_dsp::voxel_grid::{VoxelGridConfig, VoxelResampler};
 use rascene_dsp::window::RangeWindow;
 use rascene_hwsim::{Pacing, Scene, SimBoard, SimConfig};
 use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::schedule::FrameSchedule;
 use rascened::board::sim::backend::{board_parts, rx_buffer};
-use rascened::outputs::points::{PointDetector, PointsConfig};
-use rascened::outputs::voxel_grid::{VoxelGridConfig, VoxelResampler};
 
 const TIMED_FRAMES: usize = 2000;
 const THROUGHPUT_RUN: Duration = Duration::from_secs(4);

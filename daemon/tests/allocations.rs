@@ -216,9 +216,9 @@ fn the_drivers_frame_cycle_allocates_nothing() {
 
 #[test]
 fn pose_interpolation_and_the_keyframe_window_allocate_nothing() {
+    use rascene_dsp::keyframe_window::{FrameLayout, KeyframeWindow, WindowConfig};
     use rascene_proto::pose::StampedPose;
     use rascene_proto::radio_frame::FLAG_POSE_VALID;
-    use rascened::outputs::window::{FrameLayout, KeyframeWindow, WindowConfig};
     use rascened::pose::{Lookup, PoseHistory};
 
     const MS: u64 = 1_000_000;

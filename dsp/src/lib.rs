@@ -1,6 +1,7 @@
 //! Rascene's signal processing: one frame from Rx burst to radio-frame cells (CIR extraction,
-//! then beamforming), and what predicts and describes it (the grid, the range window, the point
-//! spread, the link budget).
+//! then beamforming), what predicts and describes it (the grid, the range window, the point
+//! spread, the link budget), and what is derived from the cells (the voxel grid, the point
+//! detections, the keyframe window).
 //!
 //! A library with no I/O: it depends on `rascene-proto` and numeric crates only (no iceoryx2, no
 //! simulator, no driver, no async runtime), so the daemon, replay and reprocessing, the
@@ -12,8 +13,11 @@
 pub mod beamformer;
 pub mod cir;
 pub mod grid;
+pub mod keyframe_window;
 pub mod link_budget;
 pub mod pipeline;
 pub mod point_spread;
+pub mod points;
 pub mod tx;
+pub mod voxel_grid;
 pub mod window;

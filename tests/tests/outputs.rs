@@ -10,6 +10,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use nalgebra::Vector3;
 use rascene_dsp::link_budget::predicted_peak_snr_db;
+use rascene_dsp::voxel_grid::VoxelResampler;
 use rascene_hwsim::{RfParams, Scene};
 use rascene_proto::geometry::{spherical, ELEMENTS_PER_ARRAY};
 use rascene_proto::points::{
@@ -26,7 +27,6 @@ use rascened::board::sim::open_sim_board;
 use rascened::calibration::{self, CalibrationStep};
 use rascened::config::DaemonConfig;
 use rascened::daemon::RunLimits;
-use rascened::outputs::voxel_grid::VoxelResampler;
 
 const RECEIVE_TIMEOUT: Duration = Duration::from_secs(60);
 

@@ -543,7 +543,7 @@ pub struct CellCloud {
 
 impl CellCloud {
     pub fn new(max_cells: usize, threshold_db: f32) -> Self {
-        let min_range_m = rascened::outputs::points::PointsConfig::default().min_range_m as f32;
+        let min_range_m = rascene_dsp::points::PointsConfig::default().min_range_m as f32;
         CellCloud { max_cells, threshold_db, min_range_m, candidates: Vec::new() }
     }
 

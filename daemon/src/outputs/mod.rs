@@ -1,8 +1,9 @@
 //! The outputs derived from each radio frame, each on its own iceoryx2 service with the radio
-//! frame's QoS (layouts in `proto/MESSAGES.md`):
-//! - [`voxel_grid`]: `<prefix>/voxel_grid`, the frame resampled onto a Cartesian grid;
-//! - [`points`]: `<prefix>/points`, the frame's CFAR detections as a point cloud;
-//! - [`window`]: `<prefix>/window`, at every keyframe the last keyframes' voxel grids (or radio
+//! frame's QoS (layouts in `proto/MESSAGES.md`). Their arithmetic is `rascene-dsp`'s; this
+//! module publishes it:
+//! - [`rascene_dsp::voxel_grid`]: `<prefix>/voxel_grid`, the frame resampled onto a Cartesian grid;
+//! - [`rascene_dsp::points`]: `<prefix>/points`, the frame's CFAR detections as a point cloud;
+//! - [`rascene_dsp::keyframe_window`]: `<prefix>/window`, at every keyframe the last keyframes' voxel grids (or radio
 //!   frames) with their poses and relative transforms;
 //! - `<prefix>/cir` (off by default, `[outputs.cir]`): every pair's CIR;
 //! - `<prefix>/raw`, `<prefix>/calibration` and `<prefix>/config` (off by default,
@@ -11,10 +12,6 @@
 //!   reprocessing.
 //!
 //! Tables and the window's ring are built once at start; per frame nothing allocates.
-
-pub mod points;
-pub mod voxel_grid;
-pub mod window;
 
 use rascene_proto::calibration::CalibrationTable;
 use rascene_proto::cir::{CirHeader, CIR_SERVICE};
@@ -34,11 +31,11 @@ use rascene_proto::{Complex32, ConfigError};
 use serde::{Deserialize, Serialize};
 
 use crate::publisher::{PublishError, Publishing, SamplePublisher};
-use points::{PointDetector, PointsConfig};
 use rascene_dsp::grid::Grid;
+use rascene_dsp::keyframe_window::{FrameLayout, KeyframeWindow, WindowConfig};
 use rascene_dsp::point_spread::PointSpread;
-use voxel_grid::{VoxelGridConfig, VoxelResampler};
-use window::{FrameLayout, KeyframeWindow, WindowConfig};
+use rascene_dsp::points::{PointDetector, PointsConfig};
+use rascene_dsp::voxel_grid::{VoxelGridConfig, VoxelResampler};
 
 /// `[outputs]` in the config file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

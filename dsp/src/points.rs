@@ -53,8 +53,8 @@ use rascene_proto::points::{Point, POINT_FLAG_AZIMUTH_EDGE, POINT_FLAG_ELEVATION
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
-use rascene_dsp::grid::Grid;
-use rascene_dsp::point_spread::PointSpread;
+use crate::grid::Grid;
+use crate::point_spread::PointSpread;
 
 /// `[outputs.points]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -461,7 +461,7 @@ impl PointDetector {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rascene_dsp::grid::GridConfig;
+    use crate::grid::GridConfig;
     use rascene_proto::numerology::OfdmNumerology;
 
     fn grid() -> Grid {

@@ -14,7 +14,7 @@ use rascene_proto::voxel_grid::VoxelGridHeader;
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
-use rascene_dsp::grid::{Grid, MAX_CELLS};
+use crate::grid::{Grid, MAX_CELLS};
 
 /// `[outputs.voxel_grid]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -187,7 +187,7 @@ impl VoxelResampler {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rascene_dsp::grid::GridConfig;
+    use crate::grid::GridConfig;
     use rascene_proto::numerology::OfdmNumerology;
 
     fn default_grid() -> Grid {

@@ -19,8 +19,8 @@ use rascene_proto::window::{WindowHeader, WindowSlot, CONTENT_RADIO_FRAME, CONTE
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
-use crate::outputs::voxel_grid::VoxelGridConfig;
-use rascene_dsp::grid::Grid;
+use crate::grid::Grid;
+use crate::voxel_grid::VoxelGridConfig;
 
 /// `[outputs.window]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

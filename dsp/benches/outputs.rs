@@ -7,9 +7,9 @@ use std::mem::MaybeUninit;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use rascene_dsp::grid::GridConfig;
+use rascene_dsp::points::{PointDetector, PointsConfig};
+use rascene_dsp::voxel_grid::{VoxelGridConfig, VoxelResampler};
 use rascene_proto::numerology::OfdmNumerology;
-use rascened::outputs::points::{PointDetector, PointsConfig};
-use rascened::outputs::voxel_grid::{VoxelGridConfig, VoxelResampler};
 
 /// A radio frame of Rayleigh-like noise magnitudes (a fixed pseudo-random sequence): what the
 /// outputs see in most cells.
