@@ -8,10 +8,11 @@ use rascene_proto::regmap::core;
 use rascene_proto::schedule::FrameSchedule;
 
 use crate::board::BoardSetup;
-use crate::calibration::{capture_on, configure_one_hot, MIN_PAIR_POWER_OVER_NOISE_DB};
+use crate::calibration::{capture_on, configure_one_hot};
 use crate::config::DaemonConfig;
 use crate::daemon::{Daemon, RunLimits};
 use crate::error::DaemonError;
+use rascene_dsp::calibration::MIN_PAIR_POWER_OVER_NOISE_DB;
 
 /// Largest deviation of the board clock from the system clock accepted, ppm.
 pub const MAX_CLOCK_PPM: f64 = 100.0;

@@ -22,6 +22,8 @@ pub enum DaemonError {
     TooManyFaults { consecutive: u32, last: String },
     #[error("calibration: {0}")]
     Calibration(String),
+    #[error("calibration refused, no file written: {0}")]
+    CalibrationRefused(#[from] rascene_dsp::calibration::CalibrationRefusal),
     #[error("{0}")]
     CalibrationFile(#[from] rascene_proto::calibration::CalibrationLoadError),
     #[error("the {0} thread ended unexpectedly")]

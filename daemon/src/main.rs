@@ -258,7 +258,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 (CalibrationStep::Reflector { position_m: *position }, background.as_deref(), output)
             }
         };
-        calibration::run(&config, setup, &step, *calibration_frames, base, output)?;
+        calibration::run(&config, setup, &step, *calibration_frames, base, output).map_err(|e| e.to_string())?;
         return Ok(());
     }
     let runtime = tokio::runtime::Builder::new_current_thread()

@@ -11,6 +11,7 @@
 //! Everything here is allocation-free per frame: plans, tables and scratch are built once.
 
 pub mod beamformer;
+pub mod calibration;
 pub mod cir;
 pub mod grid;
 pub mod keyframe_window;

@@ -281,8 +281,8 @@ fn calibrate_command_writes_a_file_the_daemon_applies() {
 }
 
 /// `calibration::run` must refuse, write nothing and say why.
-fn assert_refused(result: Result<CalibrationTable, String>, file: &Path, reason: &str) {
-    let error = result.expect_err("the calibration is refused");
+fn assert_refused(result: Result<CalibrationTable, rascened::error::DaemonError>, file: &Path, reason: &str) {
+    let error = result.expect_err("the calibration is refused").to_string();
     assert!(error.contains(reason), "the refusal names the reason ({reason}): {error}");
     assert!(!file.exists(), "no file written: {error}");
 }
