@@ -26,6 +26,8 @@ pub mod cir;
 pub mod error;
 pub mod files;
 pub mod geometry;
+#[cfg(feature = "ipc")]
+pub mod ipc;
 pub mod layout;
 pub mod modulation;
 pub mod numerology;

@@ -4,11 +4,11 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use rascene_hwsim::{PointTarget, Scene, SimBoard};
 use rascene_proto::geometry::direction;
-use rascene_proto::radio_frame::{service_name, RadioFrameHeader, RADIO_FRAME_SERVICE};
+use rascene_proto::ipc::{consumer_node, subscribe, subscribe_when_created, SampleSubscriber};
+use rascene_proto::radio_frame::{RadioFrameHeader, RADIO_FRAME_SERVICE};
 use rascened::board::sim::open_sim_board;
 use rascened::board::sim::SimPacing;
 use rascened::config::DaemonConfig;
@@ -74,24 +74,16 @@ pub struct ReceivedFrame {
 
 /// A subscriber of `<prefix>/radio_frame`, opened as an external process would.
 pub struct FrameSubscriber {
-    subscriber: Subscriber<ipc::Service, [f32], RadioFrameHeader>,
+    subscriber: SampleSubscriber<f32, RadioFrameHeader>,
     _node: Node<ipc::Service>,
 }
 
 impl FrameSubscriber {
+    /// Subscribes `<prefix>/radio_frame`, which the daemon has created.
     pub fn open(prefix: &str) -> Self {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .expect("node");
-        let name: ServiceName = service_name(prefix, RADIO_FRAME_SERVICE).as_str().try_into().expect("name");
-        let service = node
-            .service_builder(&name)
-            .publish_subscribe::<[f32]>()
-            .user_header::<RadioFrameHeader>()
-            .open()
-            .expect("the daemon created the service");
-        let subscriber = service.subscriber_builder().create().expect("subscriber");
+        let node = consumer_node(SignalHandlingMode::Disabled).expect("node");
+        let subscriber =
+            subscribe(&node, prefix, RADIO_FRAME_SERVICE).expect("subscribe").expect("the daemon created the service");
         FrameSubscriber { subscriber, _node: node }
     }
 
@@ -123,21 +115,10 @@ impl FrameSubscriber {
 
 /// The newest `<prefix>/status` message (history 1: the latest at once), within `timeout`.
 pub fn receive_status(prefix: &str, timeout: Duration) -> rascene_proto::status::DaemonStatus {
-    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
-    let name: ServiceName = service_name(prefix, rascene_proto::status::STATUS_SERVICE).as_str().try_into().unwrap();
+    let node = consumer_node(SignalHandlingMode::Disabled).unwrap();
     let deadline = Instant::now() + timeout;
-    let subscriber = loop {
-        match node
-            .service_builder(&name)
-            .publish_subscribe::<[u8]>()
-            .user_header::<rascene_proto::status::DaemonStatus>()
-            .open()
-        {
-            Ok(service) => break service.subscriber_builder().create().unwrap(),
-            Err(e) => assert!(Instant::now() < deadline, "the daemon did not create {name}: {e:?}"),
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let subscriber: SampleSubscriber<u8, rascene_proto::status::DaemonStatus> =
+        subscribe_when_created(&node, prefix, rascene_proto::status::STATUS_SERVICE, timeout).unwrap();
     loop {
         if let Some(sample) = subscriber.receive().unwrap() {
             return *sample.user_header();

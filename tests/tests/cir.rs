@@ -6,7 +6,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use rascene_proto::cir::{CirHeader, CIR_SERVICE, MAGIC, VERSION};
 use rascene_proto::geometry::direction;
-use rascene_proto::radio_frame::{service_name, FLAG_SIMULATED};
+use rascene_proto::ipc::{consumer_node, subscribe, SampleSubscriber};
+use rascene_proto::radio_frame::FLAG_SIMULATED;
 use rascene_proto::Complex64;
 use rascene_tests::{at, point_scene, start_sim_daemon, test_config, FrameSubscriber, ReceivedFrame};
 use rascened::daemon::RunLimits;
@@ -19,15 +20,8 @@ fn published_pair_cirs_beamform_to_the_radio_frame() {
     let sim = start_sim_daemon(config.clone(), point_scene(&[(target, 10.0)]), RunLimits::default());
     let prefix = &config.publish.service_prefix;
     let frames = FrameSubscriber::open(prefix);
-    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
-    let name: ServiceName = service_name(prefix, CIR_SERVICE).as_str().try_into().unwrap();
-    let service = node
-        .service_builder(&name)
-        .publish_subscribe::<[f32]>()
-        .user_header::<CirHeader>()
-        .open()
-        .expect("cir service");
-    let cirs = service.subscriber_builder().create().unwrap();
+    let node = consumer_node(SignalHandlingMode::Disabled).unwrap();
+    let cirs: SampleSubscriber<f32, CirHeader> = subscribe(&node, prefix, CIR_SERVICE).unwrap().expect("cir service");
 
     // Collect both streams until one sequence is in each.
     let deadline = Instant::now() + Duration::from_secs(60);

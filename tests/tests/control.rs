@@ -141,7 +141,8 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
 #[test]
 fn shared_memory_follows_the_configured_qos_and_is_reported() {
     use iceoryx2::prelude::*;
-    use rascene_proto::radio_frame::{OutputQos, RadioFrameHeader};
+    use rascene_proto::ipc::{consumer_node, subscribe, SubscribeError};
+    use rascene_proto::radio_frame::{OutputQos, RadioFrameHeader, RADIO_FRAME_SERVICE};
     use rascene_proto::voxel_grid::VoxelGridHeader;
 
     let scratch = ScratchDir::new("control-qos");
@@ -176,11 +177,13 @@ fn shared_memory_follows_the_configured_qos_and_is_reported() {
     assert!(ok && text.contains("shared memory: ") && text.contains(&radio_line), "{text}{err}");
 
     // A third subscriber is refused; the two admitted keep receiving.
-    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().unwrap();
-    let name: ServiceName = format!("{prefix}/radio_frame").as_str().try_into().unwrap();
-    let service =
-        node.service_builder(&name).publish_subscribe::<[f32]>().user_header::<RadioFrameHeader>().open().unwrap();
-    assert!(service.subscriber_builder().create().is_err(), "a third subscriber of a service for two");
+    let node = consumer_node(SignalHandlingMode::Disabled).unwrap();
+    let third = subscribe::<f32, RadioFrameHeader>(&node, &prefix, RADIO_FRAME_SERVICE);
+    assert!(
+        matches!(&third, Err(SubscribeError::Iceoryx { what: "cannot create a subscriber", .. })),
+        "a third subscriber of a service for two: {:?}",
+        third.map(|s| s.is_some())
+    );
     first.receive(2, Duration::from_secs(30));
     second.receive(2, Duration::from_secs(30));
     assert!(daemon.is_running());

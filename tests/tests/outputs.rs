@@ -6,20 +6,18 @@ use std::fmt::Debug;
 use std::mem::{align_of, size_of, MaybeUninit};
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use nalgebra::Vector3;
 use rascene_dsp::link_budget::predicted_peak_snr_db;
 use rascene_dsp::voxel_grid::VoxelResampler;
 use rascene_hwsim::{RfParams, Scene};
 use rascene_proto::geometry::{spherical, ELEMENTS_PER_ARRAY};
+use rascene_proto::ipc::{consumer_node, subscribe, SampleSubscriber};
 use rascene_proto::points::{
     Point, PointsHeader, MAGIC as POINTS_MAGIC, POINTS_SERVICE, POINT_FLAG_AZIMUTH_EDGE, POINT_FLAG_RANGE_EDGE,
     VERSION as POINTS_VERSION,
 };
-use rascene_proto::radio_frame::{
-    service_name, RadioFrameHeader, FLAG_POSE_VALID, FLAG_SIMULATED, RADIO_FRAME_SERVICE,
-};
+use rascene_proto::radio_frame::{RadioFrameHeader, FLAG_POSE_VALID, FLAG_SIMULATED, RADIO_FRAME_SERVICE};
 use rascene_proto::voxel_grid::{VoxelGridHeader, MAGIC, VERSION, VOXEL_GRID_SERVICE};
 use rascene_tests::processes::ScratchDir;
 use rascene_tests::{at, point_scene, radio_link, start_sim_daemon, test_config};
@@ -32,25 +30,16 @@ const RECEIVE_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// A subscriber of one of the daemon's services, opened as an external process would.
 struct OutputSubscriber<T: Debug + ZeroCopySend + Clone + 'static, H: Debug + ZeroCopySend + Copy + 'static> {
-    subscriber: Subscriber<ipc::Service, [T], H>,
+    subscriber: SampleSubscriber<T, H>,
     _node: Node<ipc::Service>,
 }
 
 impl<T: Debug + ZeroCopySend + Clone + 'static, H: Debug + ZeroCopySend + Copy + 'static> OutputSubscriber<T, H> {
-    fn open(prefix: &str, suffix: &str) -> Result<Self, String> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .expect("node");
-        let name: ServiceName = service_name(prefix, suffix).as_str().try_into().expect("name");
-        let service = node
-            .service_builder(&name)
-            .publish_subscribe::<[T]>()
-            .user_header::<H>()
-            .open()
-            .map_err(|e| format!("{e:?}"))?;
-        let subscriber = service.subscriber_builder().create().expect("subscriber");
-        Ok(OutputSubscriber { subscriber, _node: node })
+    /// `None` when the daemon has not created the service.
+    fn open(prefix: &str, suffix: &str) -> Option<Self> {
+        let node = consumer_node(SignalHandlingMode::Disabled).expect("node");
+        let subscriber = subscribe(&node, prefix, suffix).expect("subscribe")?;
+        Some(OutputSubscriber { subscriber, _node: node })
     }
 
     fn try_receive(&self) -> Option<(H, Vec<T>)> {
@@ -159,9 +148,9 @@ fn a_disabled_voxel_grid_is_not_offered() {
     config.outputs.voxel_grid.enabled = false;
     let sim = start_sim_daemon(config.clone(), point_scene(&[]), RunLimits::default());
     let prefix = &config.publish.service_prefix;
-    assert!(OutputSubscriber::<f32, RadioFrameHeader>::open(prefix, RADIO_FRAME_SERVICE).is_ok());
-    let e = OutputSubscriber::<f32, VoxelGridHeader>::open(prefix, VOXEL_GRID_SERVICE).err();
-    assert!(e.is_some_and(|e| e.contains("DoesNotExist")), "the voxel grid service exists although disabled");
+    assert!(OutputSubscriber::<f32, RadioFrameHeader>::open(prefix, RADIO_FRAME_SERVICE).is_some());
+    let grids = OutputSubscriber::<f32, VoxelGridHeader>::open(prefix, VOXEL_GRID_SERVICE);
+    assert!(grids.is_none(), "the voxel grid service exists although disabled");
     drop(sim);
 }
 

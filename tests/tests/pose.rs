@@ -52,8 +52,7 @@ fn frames_carry_the_pose_interpolated_at_their_hardware_timestamp() {
     let scratch = ScratchDir::new("pose-service");
     let prefix = unique_prefix("pose-service");
     set_log_level_from_env_or(LogLevel::Error);
-    let node =
-        NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().expect("node");
+    let node = rascene_proto::ipc::consumer_node(SignalHandlingMode::Disabled).expect("node");
     let publisher = pose_publisher(&node, &prefix);
 
     let config = scratch.path().join("rascened.toml");

@@ -7,9 +7,9 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use rascene_proto::radio_frame::{service_name, FLAG_POSE_VALID};
+use rascene_proto::ipc::{consumer_node, subscribe_when_created, SampleSubscriber};
+use rascene_proto::radio_frame::FLAG_POSE_VALID;
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
 use rascene_proto::window::{WindowHeader, CONTENT_VOXEL_GRID, MAGIC, VERSION, WINDOW_SERVICE};
 use rascene_tests::processes::{wait_for_radio_frame_service, DaemonProcess, ScratchDir};
@@ -27,21 +27,13 @@ const VELOCITY_M_S: [f64; 3] = [0.2, 0.4, 0.0];
 const YAW_DEG: f64 = 30.0;
 const VOXELS: usize = 64 * 64 * 32;
 
+/// The daemon creates the derived outputs' services just after `<prefix>/radio_frame`.
 fn subscriber<H: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     node: &Node<ipc::Service>,
     prefix: &str,
     suffix: &str,
-) -> Subscriber<ipc::Service, [f32], H> {
-    let name: ServiceName = service_name(prefix, suffix).as_str().try_into().expect("name");
-    // The daemon creates the derived outputs' services just after `<prefix>/radio_frame`.
-    let deadline = Instant::now() + STARTUP_TIMEOUT;
-    loop {
-        match node.service_builder(&name).publish_subscribe::<[f32]>().user_header::<H>().open() {
-            Ok(service) => return service.subscriber_builder().create().expect("subscriber"),
-            Err(e) => assert!(Instant::now() < deadline, "the daemon did not create {suffix}: {e:?}"),
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
+) -> SampleSubscriber<f32, H> {
+    subscribe_when_created(node, prefix, suffix, STARTUP_TIMEOUT).expect("the daemon creates the service")
 }
 
 /// `v` (world frame) in the frame of a sensor yawed by YAW_DEG.
@@ -77,8 +69,7 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
     let args = ["--sim", "--scene", scene, "--pacing", "fast"];
     let mut daemon = DaemonProcess::start(scratch.path(), "rascened.log", &config, &prefix, &args);
     wait_for_radio_frame_service(&prefix, STARTUP_TIMEOUT, &mut daemon);
-    let node =
-        NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().expect("node");
+    let node = consumer_node(SignalHandlingMode::Disabled).expect("node");
     let windows = subscriber::<WindowHeader>(&node, &prefix, WINDOW_SERVICE);
     let grids = subscriber::<VoxelGridHeader>(&node, &prefix, VOXEL_GRID_SERVICE);
 

@@ -22,10 +22,10 @@ use foxglove::messages::{
     Vector3,
 };
 use foxglove::Encode;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use rascene_proto::cir::{CirHeader, CIR_SERVICE};
 use rascene_proto::geometry::direction;
+use rascene_proto::ipc::SampleSubscriber;
 use rascene_proto::layout::{Described, StructLayout};
 use rascene_proto::points::{Point, PointsHeader, POINTS_SERVICE};
 use rascene_proto::radio_frame::{
@@ -197,6 +197,8 @@ pub enum RecordingError {
     )]
     Damaged { path: PathBuf, offset: u64, chunk: Option<u64>, detail: String },
     #[error(transparent)]
+    Subscribe(#[from] rascene_proto::ipc::SubscribeError),
+    #[error(transparent)]
     Publish(#[from] rascened::publisher::PublishError),
     #[error("{0}")]
     Setup(String),
@@ -276,7 +278,7 @@ trait NativeSource {
 struct Subscription<T: Pod + ZeroCopySend + Debug + 'static, H: Pod + ZeroCopySend + Debug + 'static> {
     kind: NativeKind,
     service: String,
-    subscriber: Subscriber<ipc::Service, [T], H>,
+    subscriber: SampleSubscriber<T, H>,
     stamp: fn(&H) -> u64,
 }
 
@@ -295,36 +297,45 @@ impl<T: Pod + ZeroCopySend + Debug, H: Pod + ZeroCopySend + Debug> NativeSource 
     }
 }
 
-/// Opens `<prefix>/<suffix>` if it exists.
+/// Subscribes `<prefix>/<suffix>` if it exists.
 fn subscribe<T: Pod + ZeroCopySend + Debug, H: Pod + ZeroCopySend + Debug>(
     node: &Node<ipc::Service>,
     prefix: &str,
     kind: NativeKind,
     stamp: fn(&H) -> u64,
 ) -> Result<Option<Box<dyn NativeSource>>, RecordingError> {
+    let subscriber = rascene_proto::ipc::subscribe::<T, H>(node, prefix, kind.suffix())?;
     let service = service_name(prefix, kind.suffix());
-    let name: ServiceName =
-        service.as_str().try_into().map_err(|e| iceoryx_error(&service, "invalid service name", &e))?;
-    let exists = ipc::Service::does_exist(&name, node.config(), MessagingPattern::PublishSubscribe)
-        .map_err(|e| iceoryx_error(&service, "cannot look the service up", &e))?;
-    if !exists {
-        return Ok(None);
+    Ok(subscriber
+        .map(|subscriber| Box::new(Subscription { kind, service, subscriber, stamp }) as Box<dyn NativeSource>))
+}
+
+/// [`open_source`] of a service that must exist, waiting up to `wait` for the daemon (or a
+/// replay) to create it: `NoService` with `hint` if it does not, or if SIGINT or SIGTERM come.
+fn open_source_when_created(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    kind: NativeKind,
+    wait: Duration,
+    hint: &'static str,
+) -> Result<Box<dyn NativeSource>, RecordingError> {
+    let since = Instant::now();
+    loop {
+        if let Some(source) = open_source(node, prefix, kind)? {
+            return Ok(source);
+        }
+        if since.elapsed() >= wait || node.wait(Duration::from_millis(50)).is_err() {
+            return Err(RecordingError::NoService { service: service_name(prefix, kind.suffix()), hint });
+        }
     }
-    let opened = node
-        .service_builder(&name)
-        .publish_subscribe::<[T]>()
-        .user_header::<H>()
-        .open()
-        .map_err(|e| iceoryx_error(&service, "cannot open the service", &e))?;
-    // The deepest queue the daemon's QoS (configurable) allows: a recorder held back by the
-    // disk loses the fewest samples.
-    let buffer = opened.static_config().subscriber_max_buffer_size();
-    let subscriber = opened
-        .subscriber_builder()
-        .buffer_size(buffer)
-        .create()
-        .map_err(|e| iceoryx_error(&service, "cannot create a subscriber", &e))?;
-    Ok(Some(Box::new(Subscription { kind, service, subscriber, stamp })))
+}
+
+/// The hint when `<prefix>/radio_frame` does not exist.
+const NO_DAEMON: &str = "is rascened running with this --prefix (its publish.service_prefix)?";
+
+/// The node of a recording or replay: SIGINT and SIGTERM end its waits.
+fn node() -> Result<Node<ipc::Service>, RecordingError> {
+    Ok(rascene_proto::ipc::consumer_node(SignalHandlingMode::HandleTerminationRequests)?)
 }
 
 fn open_source(
@@ -636,28 +647,14 @@ const ATTACH_PERIOD: Duration = Duration::from_secs(1);
 /// (the outputs of a `replay --reprocess` started after the recording, say) are attached when
 /// they appear, with a notice.
 pub fn record(options: &RecordOptions, observer: &mut dyn Observer) -> Result<RecordSummary, RecordingError> {
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(|e| iceoryx_error(&options.prefix, "cannot create the iceoryx2 node", &e))?;
+    let node = node()?;
     let wanted = |kind: NativeKind| match &options.topics {
         Some(topics) => topics.contains(&kind),
         None => !kind.is_raw() || options.raw,
     };
-    let waiting_since = Instant::now();
     // The radio frames are always subscribed: they count the frames and feed the Foxglove
     // channels; they are written only when wanted.
-    let radio = loop {
-        if let Some(source) = open_source(&node, &options.prefix, NativeKind::RadioFrame)? {
-            break source;
-        }
-        if waiting_since.elapsed() >= options.wait || node.wait(Duration::from_millis(50)).is_err() {
-            return Err(RecordingError::NoService {
-                service: service_name(&options.prefix, RADIO_FRAME_SERVICE),
-                hint: "is rascened running with this --prefix (its publish.service_prefix)?",
-            });
-        }
-    };
+    let radio = open_source_when_created(&node, &options.prefix, NativeKind::RadioFrame, options.wait, NO_DAEMON)?;
     let write_radio = wanted(NativeKind::RadioFrame);
     // The radio frame is drained last in each round: a frame's outputs, published just before
     // it, are then mostly written before it too.
@@ -1305,10 +1302,7 @@ pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<Re
     if let Some(r) = &reprocessor {
         summary.reprocessed_into = r.services();
     }
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(|e| iceoryx_error(&options.prefix, "cannot create the iceoryx2 node", &e))?;
+    let node = node()?;
 
     let mut ticker = ProgressTicker::new(observer);
     let mut shown = Progress { of_messages: Some(summary.messages_per_pass), ..Default::default() };
@@ -1468,22 +1462,15 @@ pub fn frame_from_recording(
 /// The latest `<prefix>/status` (history 1: the last one published, by the daemon or by a
 /// replay), waiting up to `timeout` for the service and a sample.
 pub fn latest_status(prefix: &str, timeout: Duration) -> Result<DaemonStatus, RecordingError> {
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(|e| iceoryx_error(prefix, "cannot create the iceoryx2 node", &e))?;
+    let node = node()?;
     let deadline = Instant::now() + timeout;
-    let mut source = loop {
-        if let Some(source) = open_source(&node, prefix, NativeKind::Status)? {
-            break source;
-        }
-        if Instant::now() >= deadline || node.wait(Duration::from_millis(50)).is_err() {
-            return Err(RecordingError::NoService {
-                service: service_name(prefix, STATUS_SERVICE),
-                hint: "is rascened (or a replay) running with this --prefix?",
-            });
-        }
-    };
+    let mut source = open_source_when_created(
+        &node,
+        prefix,
+        NativeKind::Status,
+        timeout,
+        "is rascened (or a replay) running with this --prefix?",
+    )?;
     let mut message = Vec::new();
     let mut latest = None;
     loop {
@@ -1505,24 +1492,10 @@ pub fn latest_status(prefix: &str, timeout: Duration) -> Result<DaemonStatus, Re
 /// The next radio frame the daemon publishes on `prefix` (or its latest, history 1), with its
 /// points when `<prefix>/points` exists.
 pub fn frame_from_service(prefix: &str, timeout: Duration) -> Result<FrameWithPoints, RecordingError> {
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(|e| iceoryx_error(prefix, "cannot create the iceoryx2 node", &e))?;
-    let no_daemon = || RecordingError::NoService {
-        service: service_name(prefix, RADIO_FRAME_SERVICE),
-        hint: "is rascened running with this --prefix (its publish.service_prefix)?",
-    };
+    let node = node()?;
     let deadline = Instant::now() + timeout;
     // A daemon just started creates its services within a second or two.
-    let mut radio = loop {
-        if let Some(source) = open_source(&node, prefix, NativeKind::RadioFrame)? {
-            break source;
-        }
-        if Instant::now() >= deadline || node.wait(Duration::from_millis(50)).is_err() {
-            return Err(no_daemon());
-        }
-    };
+    let mut radio = open_source_when_created(&node, prefix, NativeKind::RadioFrame, timeout, NO_DAEMON)?;
     // Created before the radio frame's (when enabled), so it exists by now.
     let mut points_source = open_source(&node, prefix, NativeKind::Points)?;
     let mut message = Vec::new();
