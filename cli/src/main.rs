@@ -506,7 +506,7 @@ fn quicklook(prefix: &str, command: &Command) -> Result<(), String> {
     let png =
         render_png(&picked.header, &picked.cells, picked.points.as_deref(), &options).map_err(|e| e.to_string())?;
     std::fs::write(output, png).map_err(|e| format!("{}: {e}", output.display()))?;
-    println!("{}: radio frame {}", output.display(), picked.header.sequence);
+    println!("{}: radio frame {}", output.display(), picked.header.stamp.sequence);
     Ok(())
 }
 

@@ -583,13 +583,13 @@ fn title_items(
     largest_cell: f64,
 ) -> [Vec<String>; 2] {
     let mut identity = vec![
-        format!("radio frame #{}", header.sequence),
-        utc(header.sys_timestamp_ns),
-        format!("board clock {:.6} s", header.hw_timestamp_ns as f64 * 1e-9),
-        format!("flags {:#x}: {}", header.flags, flag_names(header.flags)),
+        format!("radio frame #{}", header.stamp.sequence),
+        utc(header.stamp.sys_timestamp_ns),
+        format!("board clock {:.6} s", header.stamp.hw_timestamp_ns as f64 * 1e-9),
+        format!("flags {:#x}: {}", header.stamp.flags, flag_names(header.stamp.flags)),
     ];
-    if header.flags & FLAG_POSE_VALID != 0 {
-        let [x, y, z] = header.position_m;
+    if header.stamp.flags & FLAG_POSE_VALID != 0 {
+        let [x, y, z] = header.stamp.position_m;
         identity.push(format!("at ({x:.2}, {y:.2}, {z:.2}) m"));
     }
     let (peak, noise) = (header.peak as f64, header.noise_floor as f64);
@@ -646,7 +646,7 @@ fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, QuicklookE
 mod tests {
     use super::*;
     use plotters::coord::ReverseCoordTranslate;
-    use rascene_proto::radio_frame::{FLAG_ADC_CLIPPED, FLAG_SIMULATED};
+    use rascene_proto::radio_frame::{FrameStamp, FLAG_ADC_CLIPPED, FLAG_SIMULATED};
 
     const DIMS: [u32; 3] = [64, 5, 31];
     const TARGET_CELL: (usize, usize, usize) = (25, 3, 25);
@@ -661,11 +661,15 @@ mod tests {
     }
 
     fn header_for(dims: [u32; 3]) -> RadioFrameHeader {
-        RadioFrameHeader {
+        let stamp = FrameStamp {
             sequence: 1234,
             hw_timestamp_ns: 5_250_000_000,
             sys_timestamp_ns: 1_700_000_000_123_456_789,
             flags: FLAG_SIMULATED | FLAG_POSE_VALID,
+            ..FrameStamp::default()
+        };
+        RadioFrameHeader {
+            stamp,
             dims,
             number_of_elements: dims.iter().product(),
             range_start_m: 0.0,
@@ -898,11 +902,12 @@ mod tests {
     #[test]
     fn the_title_spells_out_the_metadata() {
         let (header, _) = synthetic_frame();
-        let header = RadioFrameHeader {
-            flags: header.flags | FLAG_ADC_CLIPPED | 1 << 9,
+        let stamp = FrameStamp {
+            flags: header.stamp.flags | FLAG_ADC_CLIPPED | 1 << 9,
             position_m: [1.0, -2.5, 0.25],
-            ..header
+            ..header.stamp
         };
+        let header = RadioFrameHeader { stamp, ..header };
         let [identity, levels] = title_items(&header, 1, Detections::DetectedHere, 1000.0);
         let (identity, levels) = (identity.join(ITEM_GAP), levels.join(ITEM_GAP));
         for want in [

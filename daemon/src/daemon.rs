@@ -20,8 +20,8 @@ use std::time::Instant;
 use crossbeam_channel::{bounded, Receiver, Sender, TryRecvError};
 use rascene_driver::{Board, BoardConfig, CommTx, DmaBuffer, FrameInfo};
 use rascene_proto::radio_frame::{
-    RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_INCOMPLETE, FLAG_PAYLOAD, FLAG_POSE_VALID, FLAG_RF_OFF,
-    FLAG_SIMULATED,
+    FrameStamp, RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_INCOMPLETE, FLAG_PAYLOAD, FLAG_POSE_VALID,
+    FLAG_RF_OFF, FLAG_SIMULATED,
 };
 use tracing::{error, info, warn};
 
@@ -109,6 +109,54 @@ struct PayloadStream {
     tx: Option<thread::JoinHandle<()>>,
 }
 
+/// The sensing lane (payload in the sensing symbols) and its ends, when the payload rides in
+/// them; all `None` when it does not.
+#[derive(Default)]
+struct SensingLaneParts {
+    /// The Tx scheduler's end.
+    lane: Option<SensingLane>,
+    /// The acquisition's ends.
+    ports: Option<BurstPorts>,
+    /// Where the processing returns a frame's burst.
+    returns: Option<Sender<SensingBurst>>,
+}
+
+impl SensingLaneParts {
+    /// The lane over `tx_bursts` when `[payload] sensing_symbols` can be honoured: a one-hot
+    /// schedule (a coded one's beams cancel toward a peer) and spare frame-burst buffers.
+    fn open(config: &DaemonConfig, tx_bursts: Vec<Box<dyn DmaBuffer>>) -> Result<Self, DaemonError> {
+        if !matches!(config.sensing.schedule, rascene_proto::schedule::FrameSchedule::OneHot) {
+            info!("payload stays out of the sensing symbols: a coded schedule's beams cancel toward a peer");
+            return Ok(SensingLaneParts::default());
+        }
+        if tx_bursts.is_empty() {
+            info!("payload stays out of the sensing symbols: this board backend has no spare frame-burst buffers");
+            return Ok(SensingLaneParts::default());
+        }
+        let (lane, next, back) = SensingLane::new(tx_bursts, &config.numerology, config.payload.modulation)
+            .map_err(|e| DaemonError::Payload(e.to_string()))?;
+        Ok(SensingLaneParts {
+            lane: Some(lane),
+            ports: Some(BurstPorts { next, back: back.clone() }),
+            returns: Some(back),
+        })
+    }
+}
+
+/// `[sensing] calibration_file`, loaded and checked against the numerology, if there is one.
+fn load_calibration(config: &DaemonConfig) -> Result<Option<CalibrationTable>, DaemonError> {
+    let Some(path) = &config.sensing.calibration_file else { return Ok(None) };
+    let table = CalibrationTable::load(path, &config.numerology)?;
+    info!(
+        "calibration {}: background {}, pair gains {} (Tx->Rx delay {:.3} ns)",
+        path.display(),
+        if table.has_background() { "yes" } else { "no" },
+        if table.has_pair_gains() { "yes" } else { "no" },
+        table.tx_rx_delay_s * 1e9
+    );
+    Ok(Some(table))
+}
+
 /// A running daemon. Dropping it stops it.
 pub struct Daemon {
     stop: Arc<AtomicBool>,
@@ -164,42 +212,15 @@ impl Daemon {
             (Some(_), Some(parts)) => Some(CommTx::open(parts, &numerology)?),
             _ => None,
         };
-        let (sensing_lane, burst_ports, burst_returns) = match comm_tx.is_some() && config.payload.sensing_symbols {
-            false => (None, None, None),
-            true if !matches!(config.sensing.schedule, rascene_proto::schedule::FrameSchedule::OneHot) => {
-                info!("payload stays out of the sensing symbols: a coded schedule's beams cancel toward a peer");
-                (None, None, None)
-            }
-            true if tx_bursts.is_empty() => {
-                info!("payload stays out of the sensing symbols: this board backend has no spare frame-burst buffers");
-                (None, None, None)
-            }
-            true => {
-                let (lane, next, back) = SensingLane::new(tx_bursts, &numerology, config.payload.modulation)
-                    .map_err(|e| DaemonError::Payload(e.to_string()))?;
-                (Some(lane), Some(BurstPorts { next, back: back.clone() }), Some(back))
-            }
+        let lane = match comm_tx.is_some() && config.payload.sensing_symbols {
+            true => SensingLaneParts::open(config, tx_bursts)?,
+            false => SensingLaneParts::default(),
         };
-        let waveform = SensingWaveform::fill_pattern(&numerology);
-        waveform.write_burst(&numerology, board.tx_samples_mut());
+        SensingWaveform::fill_pattern(&numerology).write_burst(&numerology, board.tx_samples_mut());
+        let calibration = load_calibration(config)?;
         let grid = config.grid.resolve(&numerology)?;
         let frame_period_ns = (1e9 / numerology.frame_rate_hz).round() as u64;
-        let point_spread = config.point_spread(&grid);
-        let mut output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns, point_spread);
-        let calibration = match &config.sensing.calibration_file {
-            Some(path) => {
-                let table = CalibrationTable::load(path, &numerology)?;
-                info!(
-                    "calibration {}: background {}, pair gains {} (Tx->Rx delay {:.3} ns)",
-                    path.display(),
-                    if table.has_background() { "yes" } else { "no" },
-                    if table.has_pair_gains() { "yes" } else { "no" },
-                    table.tx_rx_delay_s * 1e9
-                );
-                Some(table)
-            }
-            None => None,
-        };
+        let mut output_tables = OutputTables::new(&config.outputs, &grid, frame_period_ns, config.point_spread(&grid));
         let pipeline = config.pipeline(grid, calibration.as_ref());
         output_tables.describe_measurement(
             &numerology,
@@ -221,74 +242,22 @@ impl Daemon {
         for b in rx_buffers {
             free_tx.send(b).expect("capacity equals the buffer count");
         }
-
-        let (ready_tx, ready_rx) = bounded::<Result<String, PublishError>>(1);
-        let header_template = header_template(&pipeline, simulated, calibration.is_some());
-        let grid_summary = {
-            let g = pipeline.grid();
-            format!(
-                "{} ranges {:.2}-{:.2} m x {} elevations x {} azimuths",
-                g.n_range,
-                g.range_start_m(),
-                g.range_start_m() + (g.n_range - 1) as f64 * g.range_step_m,
-                g.n_elevation,
-                g.n_azimuth
-            )
-        };
-        let processing = {
-            let stop = stop.clone();
-            let stats = stats.clone();
-            let publishing = Publishing::new(&config.publish.service_prefix, &config.publish.qos, stats.clone());
-            let max_frames = limits.max_frames;
-            thread::Builder::new()
-                .name("rascene-proc".into())
-                .spawn(move || {
-                    // The outputs first: a subscriber that sees `<prefix>/radio_frame` finds
-                    // every enabled output's service too.
-                    let ports = output_tables.into_outputs(&publishing).and_then(|outputs| {
-                        let p = RadioFramePublisher::new(&publishing, pipeline.cells())?;
-                        Ok((p, outputs, pose_plan.open(publishing.prefix(), &stats)?))
-                    });
-                    let (publisher, outputs, pose_source) = match ports {
-                        Ok((p, outputs, pose_source)) => {
-                            info!(services = ?outputs.services(), "publishing derived outputs");
-                            let _ = ready_tx.send(Ok(p.service().to_string()));
-                            (p, outputs, pose_source)
-                        }
-                        Err(e) => {
-                            let _ = ready_tx.send(Err(e));
-                            return Ok(());
-                        }
-                    };
-                    let result = processing_loop(
-                        pipeline,
-                        publisher,
-                        outputs,
-                        header_template,
-                        pose_source,
-                        job_rx,
-                        free_tx,
-                        burst_returns,
-                        reloads,
-                        &stats,
-                        &stop,
-                        max_frames,
-                    );
-                    if result.is_err() {
-                        stop.store(true, Ordering::SeqCst);
-                    }
-                    result
-                })
-                .map_err(|_| DaemonError::ThreadDied("processing"))?
-        };
-        let service = match ready_rx.recv() {
-            Ok(Ok(service)) => service,
-            Ok(Err(e)) => {
-                let _ = processing.join();
-                return Err(e.into());
-            }
-            Err(_) => return Err(DaemonError::ThreadDied("processing")),
-        };
+        let grid_summary = pipeline.grid().summary();
+        let (processing, service) = Processing {
+            template: header_template(&pipeline, simulated, calibration.is_some()),
+            pipeline,
+            output_tables,
+            pose_plan,
+            publishing: Publishing::new(&config.publish.service_prefix, &config.publish.qos, stats.clone()),
+            jobs: job_rx,
+            free: free_tx,
+            bursts_back: lane.returns,
+            reloads,
+            stats: stats.clone(),
+            stop: stop.clone(),
+            max_frames: limits.max_frames,
+        }
+        .spawn()?;
 
         // Every socket is bound before RF can go on: one that cannot be bound (a port or path in
         // use) stops the start with nothing aired.
@@ -296,32 +265,22 @@ impl Daemon {
             (Some(runtime), true) => Some(Ingest::start(&config.payload, runtime)?),
             _ => None,
         };
-        let acquisition = {
-            let stop = stop.clone();
-            let stats = stats.clone();
-            let rf = config.sensing.rf;
-            let timing = AcquisitionTiming {
+        let acquisition = Acquisition {
+            board,
+            rf: config.sensing.rf,
+            timing: AcquisitionTiming {
                 frame_timeout: config.frame_timeout(),
                 paused_poll: (config.watchdog_timeout() / 4).min(PAUSED_POLL_MAX),
-            };
-            let max_faults = config.board.max_consecutive_faults;
-            let realtime = config.realtime.clone();
-            thread::Builder::new()
-                .name("rascene-acq".into())
-                .spawn(move || {
-                    for warning in realtime.apply_to_current_thread() {
-                        warn!("{warning}");
-                    }
-                    let result =
-                        acquisition_loop(board, rf, timing, max_faults, free_rx, job_tx, burst_ports, &stats, &stop);
-                    if let Err(e) = &result {
-                        error!("acquisition stopped: {e}");
-                    }
-                    stop.store(true, Ordering::SeqCst);
-                    result
-                })
-                .map_err(|_| DaemonError::ThreadDied("acquisition"))?
-        };
+            },
+            max_faults: config.board.max_consecutive_faults,
+            realtime: config.realtime.clone(),
+            free: free_rx,
+            jobs: job_tx,
+            bursts: lane.ports,
+            stats: stats.clone(),
+            stop: stop.clone(),
+        }
+        .spawn()?;
         info!(service = service.as_str(), grid = grid_summary.as_str(), "publishing radio frames");
         let mut daemon = Daemon {
             stop,
@@ -337,7 +296,7 @@ impl Daemon {
         };
         if let (Some(comm), Some(ingest)) = (comm_tx, ingest) {
             // On error the daemon drops here: both threads stop and RF goes off.
-            daemon.payload = Some(daemon.start_payload(config, comm, sensing_lane, ingest)?);
+            daemon.payload = Some(daemon.start_payload(config, comm, lane.lane, ingest)?);
         }
         Ok(daemon)
     }
@@ -442,7 +401,7 @@ pub fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: bool) -
     let g = pipeline.grid();
     let flags = if simulated { FLAG_SIMULATED } else { 0 } | if calibrated { FLAG_CALIBRATED } else { 0 };
     RadioFrameHeader {
-        flags,
+        stamp: FrameStamp { flags, ..FrameStamp::default() },
         dims: [g.n_range as u32, g.n_elevation as u32, g.n_azimuth as u32],
         number_of_elements: g.cells() as u32,
         range_start_m: g.range_start_m() as f32,
@@ -455,125 +414,153 @@ pub fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: bool) -
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn acquisition_loop(
-    mut board: Board,
+/// The acquisition thread: it owns the board, arms the Rx buffers, hands completed frames to
+/// the processing and keeps RF and the watchdog as the daemon's health allows.
+struct Acquisition {
+    board: Board,
+    /// `[sensing] rf`: RF on at start.
     rf: bool,
     timing: AcquisitionTiming,
+    /// `[board] max_consecutive_faults`.
     max_faults: u32,
+    realtime: crate::realtime::RealtimeConfig,
     free: Receiver<Box<dyn DmaBuffer>>,
     jobs: Sender<Job>,
     bursts: Option<BurstPorts>,
-    stats: &Stats,
-    stop: &AtomicBool,
-) -> Result<(), DaemonError> {
-    // The payload burst of the frame armed now; `None`: the board's fill burst.
-    let next_burst = || bursts.as_ref().and_then(|b| b.next.try_recv().ok());
-    let give_back = |burst: Option<SensingBurst>| {
-        if let (Some(burst), Some(ports)) = (burst, bursts.as_ref()) {
-            let _ = ports.back.send(burst);
-        }
-    };
-    let first = free.recv().map_err(|_| DaemonError::ThreadDied("processing"))?;
-    let mut armed_burst = next_burst();
-    arm(&mut board, first, &armed_burst)?;
-    board.start(rf)?;
-    let mut consecutive_faults = 0u32;
-    let mut dropped_before = 0u64;
-    let mut rf_was_wanted = rf;
-    let mut frames_since_temperature = TEMPERATURE_EVERY_FRAMES;
-    while !stop.load(Ordering::SeqCst) {
-        if !stats.sensing_requested.load(Ordering::Relaxed) {
-            // Between frames: the next one is armed and stays armed for the resume.
-            board.pause_trigger();
-            stats.sensing_paused.store(true, Ordering::Relaxed);
-            info!("sensing stopped (control socket): no frames; RF and the payload stream go on");
-            while !stop.load(Ordering::SeqCst) && !stats.sensing_requested.load(Ordering::Relaxed) {
-                // The daemon is healthy: the FPGA watchdog keeps RF on while the payload streams.
-                board.kick_watchdog();
-                stats.paused_heartbeats.fetch_add(1, Ordering::Relaxed);
-                follow_rf_request(&mut board, rf, true, &mut rf_was_wanted, stats);
-                stats.rf_on.store(board.rf_on(), Ordering::Relaxed);
-                thread::sleep(timing.paused_poll);
-            }
-            if stop.load(Ordering::SeqCst) {
-                break;
-            }
-            board.resume_trigger();
-            stats.sensing_paused.store(false, Ordering::Relaxed);
-            info!("sensing started (control socket)");
-        }
-        match board.wait_frame(timing.frame_timeout) {
-            Ok(frame) => {
-                consecutive_faults = 0;
-                // The core latched whether RF was on for every symbol of the burst.
-                let mut sent_burst = armed_burst.take();
-                if let Some(burst) = sent_burst.as_mut() {
-                    burst.aired = frame.info.rf_on_throughout();
+    stats: Arc<Stats>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Acquisition {
+    fn spawn(self) -> Result<thread::JoinHandle<Result<(), DaemonError>>, DaemonError> {
+        thread::Builder::new()
+            .name("rascene-acq".into())
+            .spawn(move || {
+                for warning in self.realtime.apply_to_current_thread() {
+                    warn!("{warning}");
                 }
-                let next = match free.try_recv() {
-                    Ok(next) => Some(next),
-                    Err(TryRecvError::Empty) => None,
-                    Err(TryRecvError::Disconnected) => break,
-                };
-                let keeping_up = next.is_some();
-                armed_burst = next_burst();
-                match next {
-                    Some(next) => {
-                        arm(&mut board, next, &armed_burst)?;
-                        board.kick_watchdog();
-                        let job = Job { buffer: frame.buffer, info: frame.info, burst: sent_burst, dropped_before };
-                        if jobs.send(job).is_err() {
-                            break;
-                        }
-                        dropped_before = 0;
-                    }
-                    None => {
-                        // Processing holds every buffer: drop this frame rather than wait, and
-                        // do not kick the watchdog (a hung processing thread must end RF).
-                        stats.dropped_processing_behind.fetch_add(1, Ordering::Relaxed);
-                        dropped_before += 1;
-                        give_back(sent_burst);
-                        arm(&mut board, frame.buffer, &armed_burst)?;
-                    }
+                let stop = self.stop.clone();
+                let result = self.run();
+                if let Err(e) = &result {
+                    error!("acquisition stopped: {e}");
                 }
-                follow_rf_request(&mut board, rf, keeping_up, &mut rf_was_wanted, stats);
-                frames_since_temperature += 1;
-                if frames_since_temperature >= TEMPERATURE_EVERY_FRAMES {
-                    frames_since_temperature = 0;
-                    match board.temperature_c() {
-                        Ok(t) => stats.set_temperature_c(t),
-                        Err(e) => warn!("cannot read the Sivers temperature: {e}"),
-                    }
-                }
-                stats.rf_on.store(board.rf_on(), Ordering::Relaxed);
-            }
-            Err(fault) => {
-                consecutive_faults += 1;
-                warn!("frame lost: {}", fault.error);
-                if consecutive_faults >= max_faults {
-                    stats.set_driver(board.counters());
-                    give_back(armed_burst.take());
-                    return Err(DaemonError::TooManyFaults {
-                        consecutive: consecutive_faults,
-                        last: fault.error.to_string(),
-                    });
-                }
-                if let Some(buffer) = fault.buffer {
-                    // The DMA was reset: the armed burst may not have gone out whole.
-                    give_back(armed_burst.take());
-                    armed_burst = next_burst();
-                    arm(&mut board, buffer, &armed_burst)?;
-                }
-                // Otherwise the transfers stay armed, the burst with them, for the next frame start.
-            }
-        }
-        stats.set_driver(board.counters());
+                stop.store(true, Ordering::SeqCst);
+                result
+            })
+            .map_err(|_| DaemonError::ThreadDied("acquisition"))
     }
-    board.stop();
-    give_back(armed_burst.take());
-    stats.rf_on.store(false, Ordering::Relaxed);
-    Ok(())
+
+    fn run(self) -> Result<(), DaemonError> {
+        let Acquisition { mut board, rf, timing, max_faults, free, jobs, bursts, stats, stop, .. } = self;
+        let (stats, stop) = (&*stats, &*stop);
+        // The payload burst of the frame armed now; `None`: the board's fill burst.
+        let next_burst = || bursts.as_ref().and_then(|b| b.next.try_recv().ok());
+        let give_back = |burst: Option<SensingBurst>| {
+            if let (Some(burst), Some(ports)) = (burst, bursts.as_ref()) {
+                let _ = ports.back.send(burst);
+            }
+        };
+        let first = free.recv().map_err(|_| DaemonError::ThreadDied("processing"))?;
+        let mut armed_burst = next_burst();
+        arm(&mut board, first, &armed_burst)?;
+        board.start(rf)?;
+        let mut consecutive_faults = 0u32;
+        let mut dropped_before = 0u64;
+        let mut rf_was_wanted = rf;
+        let mut frames_since_temperature = TEMPERATURE_EVERY_FRAMES;
+        while !stop.load(Ordering::SeqCst) {
+            if !stats.sensing_requested.load(Ordering::Relaxed) {
+                // Between frames: the next one is armed and stays armed for the resume.
+                board.pause_trigger();
+                stats.sensing_paused.store(true, Ordering::Relaxed);
+                info!("sensing stopped (control socket): no frames; RF and the payload stream go on");
+                while !stop.load(Ordering::SeqCst) && !stats.sensing_requested.load(Ordering::Relaxed) {
+                    // The daemon is healthy: the FPGA watchdog keeps RF on while the payload streams.
+                    board.kick_watchdog();
+                    stats.paused_heartbeats.fetch_add(1, Ordering::Relaxed);
+                    follow_rf_request(&mut board, rf, true, &mut rf_was_wanted, stats);
+                    stats.rf_on.store(board.rf_on(), Ordering::Relaxed);
+                    thread::sleep(timing.paused_poll);
+                }
+                if stop.load(Ordering::SeqCst) {
+                    break;
+                }
+                board.resume_trigger();
+                stats.sensing_paused.store(false, Ordering::Relaxed);
+                info!("sensing started (control socket)");
+            }
+            match board.wait_frame(timing.frame_timeout) {
+                Ok(frame) => {
+                    consecutive_faults = 0;
+                    // The core latched whether RF was on for every symbol of the burst.
+                    let mut sent_burst = armed_burst.take();
+                    if let Some(burst) = sent_burst.as_mut() {
+                        burst.aired = frame.info.rf_on_throughout();
+                    }
+                    let next = match free.try_recv() {
+                        Ok(next) => Some(next),
+                        Err(TryRecvError::Empty) => None,
+                        Err(TryRecvError::Disconnected) => break,
+                    };
+                    let keeping_up = next.is_some();
+                    armed_burst = next_burst();
+                    match next {
+                        Some(next) => {
+                            arm(&mut board, next, &armed_burst)?;
+                            board.kick_watchdog();
+                            let job = Job { buffer: frame.buffer, info: frame.info, burst: sent_burst, dropped_before };
+                            if jobs.send(job).is_err() {
+                                break;
+                            }
+                            dropped_before = 0;
+                        }
+                        None => {
+                            // Processing holds every buffer: drop this frame rather than wait, and
+                            // do not kick the watchdog (a hung processing thread must end RF).
+                            stats.dropped_processing_behind.fetch_add(1, Ordering::Relaxed);
+                            dropped_before += 1;
+                            give_back(sent_burst);
+                            arm(&mut board, frame.buffer, &armed_burst)?;
+                        }
+                    }
+                    follow_rf_request(&mut board, rf, keeping_up, &mut rf_was_wanted, stats);
+                    frames_since_temperature += 1;
+                    if frames_since_temperature >= TEMPERATURE_EVERY_FRAMES {
+                        frames_since_temperature = 0;
+                        match board.temperature_c() {
+                            Ok(t) => stats.set_temperature_c(t),
+                            Err(e) => warn!("cannot read the Sivers temperature: {e}"),
+                        }
+                    }
+                    stats.rf_on.store(board.rf_on(), Ordering::Relaxed);
+                }
+                Err(fault) => {
+                    consecutive_faults += 1;
+                    warn!("frame lost: {}", fault.error);
+                    if consecutive_faults >= max_faults {
+                        stats.set_driver(board.counters());
+                        give_back(armed_burst.take());
+                        return Err(DaemonError::TooManyFaults {
+                            consecutive: consecutive_faults,
+                            last: fault.error.to_string(),
+                        });
+                    }
+                    if let Some(buffer) = fault.buffer {
+                        // The DMA was reset: the armed burst may not have gone out whole.
+                        give_back(armed_burst.take());
+                        armed_burst = next_burst();
+                        arm(&mut board, buffer, &armed_burst)?;
+                    }
+                    // Otherwise the transfers stay armed, the burst with them, for the next frame start.
+                }
+            }
+            stats.set_driver(board.counters());
+        }
+        board.stop();
+        give_back(armed_burst.take());
+        stats.rf_on.store(false, Ordering::Relaxed);
+        Ok(())
+    }
 }
 
 /// Frames between readings of the Sivers die temperature (about once a second at 10 frames/s).
@@ -673,7 +660,7 @@ pub fn process_and_publish(
     if s.peak == 0.0 {
         // Not a sample of noise in the whole burst: a live receiver always digitises some, so
         // the buffer was never written.
-        h.flags |= FLAG_INCOMPLETE;
+        h.stamp.flags |= FLAG_INCOMPLETE;
     }
     finish_header(h);
     let header = *frame.header();
@@ -687,105 +674,197 @@ pub fn process_and_publish(
     derived.map_err(FramePublishError::Output)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn processing_loop(
-    mut pipeline: Pipeline,
-    publisher: RadioFramePublisher,
-    mut outputs: Outputs,
+/// The processing thread: it owns the pipeline and the publishers (created on it: iceoryx2
+/// ports stay on the thread that made them), turns each frame the acquisition hands over into
+/// a radio frame and its outputs, and gives the buffer back.
+struct Processing {
+    pipeline: Pipeline,
+    output_tables: OutputTables,
+    /// The header fields every radio frame shares ([`header_template`]).
     template: RadioFrameHeader,
-    mut pose_source: Option<Box<dyn PoseSource>>,
+    pose_plan: PosePlan,
+    publishing: Publishing,
     jobs: Receiver<Job>,
     free: Sender<Box<dyn DmaBuffer>>,
     bursts_back: Option<Sender<SensingBurst>>,
     reloads: Receiver<CalibrationTable>,
-    stats: &Stats,
-    stop: &AtomicBool,
+    stats: Arc<Stats>,
+    stop: Arc<AtomicBool>,
     max_frames: Option<u64>,
-) -> Result<(), DaemonError> {
-    let mut last_sequence: Option<u64> = None;
-    let mut published = 0u64;
-    let mut template = template;
-    while let Ok(job) = jobs.recv() {
-        if let Ok(table) = reloads.try_recv() {
-            pipeline.recalibrate(Some(&table));
-            template.flags |= FLAG_CALIBRATED;
-            stats.calibrated.store(true, Ordering::Relaxed);
-            info!("calibration reloaded (Tx->Rx delay {:.3} ns)", table.tx_rx_delay_s * 1e9);
-            if let Err(e) = outputs.publish_calibration(&table, job.info.frame_counter) {
-                stats.publish_errors.fetch_add(1, Ordering::Relaxed);
-                warn!("{e}");
-            }
-        }
-        let started = Instant::now();
-        let Job { buffer, info, burst, dropped_before } = job;
-        if let Some(last) = last_sequence {
-            // The gap less what the acquisition dropped itself: frames that never reached it.
-            let gap = info.frame_counter.saturating_sub(last + 1);
-            stats.lost_in_sequence.fetch_add(gap.saturating_sub(dropped_before), Ordering::Relaxed);
-        }
-        last_sequence = Some(info.frame_counter);
-        let mut header = template;
-        header.sequence = info.frame_counter;
-        header.hw_timestamp_ns = info.hw_timestamp_ns;
-        header.sys_timestamp_ns = info.sys_timestamp_ns;
-        if info.clipped_samples > 0 {
-            header.flags |= FLAG_ADC_CLIPPED;
-        }
-        header.flags |= measurement_flags(&info);
-        if burst.is_some() {
-            header.flags |= FLAG_PAYLOAD;
-        }
-        let sent = burst.as_ref().map(|b| b.sent.as_slice());
-        let measured = Measured { rx: buffer.as_slice(), sent, clipped_samples: info.clipped_samples };
-        let result = process_and_publish(&mut pipeline, &publisher, &mut outputs, header, measured, |h| {
-            // Looked up after the DSP, the latest moment before the outputs need it: a tracker's
-            // pose of this frame's time has had the acquisition and processing time to arrive.
-            if let Some(source) = pose_source.as_mut() {
-                match source.pose(&info) {
-                    Some(pose) => {
-                        h.position_m = pose.position_m;
-                        h.orientation_xyzw = pose.orientation_xyzw;
-                        h.flags |= FLAG_POSE_VALID;
+}
+
+impl Processing {
+    /// Starts the thread and returns once its services exist, with the radio frame's name, or
+    /// with what kept them from being created (the thread has ended then).
+    fn spawn(self) -> Result<(thread::JoinHandle<Result<(), DaemonError>>, String), DaemonError> {
+        let (ready_tx, ready_rx) = bounded::<Result<String, PublishError>>(1);
+        let processing = thread::Builder::new()
+            .name("rascene-proc".into())
+            .spawn(move || {
+                // The outputs first: a subscriber that sees `<prefix>/radio_frame` finds every
+                // enabled output's service too.
+                let publishing = &self.publishing;
+                let ports = self.output_tables.into_outputs(publishing).and_then(|outputs| {
+                    let publisher = RadioFramePublisher::new(publishing, self.pipeline.cells())?;
+                    Ok((publisher, outputs, self.pose_plan.open(publishing.prefix(), &self.stats)?))
+                });
+                let (publisher, outputs, pose_source) = match ports {
+                    Ok(ports) => ports,
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return Ok(());
                     }
-                    None => {
-                        stats.frames_without_pose.fetch_add(1, Ordering::Relaxed);
-                    }
+                };
+                info!(services = ?outputs.services(), "publishing derived outputs");
+                let _ = ready_tx.send(Ok(publisher.service().to_string()));
+                let stop = self.stop.clone();
+                let result = FrameLoop {
+                    pipeline: self.pipeline,
+                    publisher,
+                    outputs,
+                    template: self.template,
+                    pose_source,
+                    jobs: self.jobs,
+                    free: self.free,
+                    bursts_back: self.bursts_back,
+                    reloads: self.reloads,
+                    stats: self.stats,
+                    max_frames: self.max_frames,
                 }
-                if let Some(c) = source.counters() {
-                    stats.poses_accepted.store(c.accepted, Ordering::Relaxed);
-                    stats.poses_rejected.store(c.rejected(), Ordering::Relaxed);
+                .run(&stop);
+                if result.is_err() {
+                    stop.store(true, Ordering::SeqCst);
                 }
+                result
+            })
+            .map_err(|_| DaemonError::ThreadDied("processing"))?;
+        match ready_rx.recv() {
+            Ok(Ok(service)) => Ok((processing, service)),
+            Ok(Err(e)) => {
+                let _ = processing.join();
+                Err(e.into())
             }
-        });
-        // The buffers go back before anything else can fail.
-        if let (Some(burst), Some(back)) = (burst, bursts_back.as_ref()) {
-            let _ = back.send(burst);
-        }
-        if free.send(buffer).is_err() {
-            break;
-        }
-        match result {
-            Ok(()) => {}
-            Err(FramePublishError::Output(e)) => {
-                stats.publish_errors.fetch_add(1, Ordering::Relaxed);
-                warn!("{e}");
-            }
-            Err(FramePublishError::RadioFrame(e)) => {
-                stats.publish_errors.fetch_add(1, Ordering::Relaxed);
-                warn!("{e}");
-                continue;
-            }
-        }
-        let processing_us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
-        let now_ns = crate::stats::unix_time_ns();
-        let latency_us = (now_ns.saturating_sub(info.sys_timestamp_ns) / 1000).min(u32::MAX as u64) as u32;
-        stats.record_frame(info.hw_timestamp_ns, latency_us, processing_us);
-        published += 1;
-        if max_frames.is_some_and(|m| published >= m) {
-            info!(published, "frame limit reached");
-            stop.store(true, Ordering::SeqCst);
-            break;
+            Err(_) => Err(DaemonError::ThreadDied("processing")),
         }
     }
-    Ok(())
+}
+
+/// The processing thread once its publishers exist.
+struct FrameLoop {
+    pipeline: Pipeline,
+    publisher: RadioFramePublisher,
+    outputs: Outputs,
+    template: RadioFrameHeader,
+    pose_source: Option<Box<dyn PoseSource>>,
+    jobs: Receiver<Job>,
+    free: Sender<Box<dyn DmaBuffer>>,
+    bursts_back: Option<Sender<SensingBurst>>,
+    reloads: Receiver<CalibrationTable>,
+    stats: Arc<Stats>,
+    max_frames: Option<u64>,
+}
+
+impl FrameLoop {
+    fn run(self, stop: &AtomicBool) -> Result<(), DaemonError> {
+        let FrameLoop {
+            mut pipeline,
+            publisher,
+            mut outputs,
+            template,
+            mut pose_source,
+            jobs,
+            free,
+            bursts_back,
+            reloads,
+            stats,
+            max_frames,
+        } = self;
+        let stats = &*stats;
+        let mut last_sequence: Option<u64> = None;
+        let mut published = 0u64;
+        let mut template = template;
+        while let Ok(job) = jobs.recv() {
+            if let Ok(table) = reloads.try_recv() {
+                pipeline.recalibrate(Some(&table));
+                template.stamp.flags |= FLAG_CALIBRATED;
+                stats.calibrated.store(true, Ordering::Relaxed);
+                info!("calibration reloaded (Tx->Rx delay {:.3} ns)", table.tx_rx_delay_s * 1e9);
+                if let Err(e) = outputs.publish_calibration(&table, job.info.frame_counter) {
+                    stats.publish_errors.fetch_add(1, Ordering::Relaxed);
+                    warn!("{e}");
+                }
+            }
+            let started = Instant::now();
+            let Job { buffer, info, burst, dropped_before } = job;
+            if let Some(last) = last_sequence {
+                // The gap less what the acquisition dropped itself: frames that never reached it.
+                let gap = info.frame_counter.saturating_sub(last + 1);
+                stats.lost_in_sequence.fetch_add(gap.saturating_sub(dropped_before), Ordering::Relaxed);
+            }
+            last_sequence = Some(info.frame_counter);
+            let mut header = template;
+            header.stamp.sequence = info.frame_counter;
+            header.stamp.hw_timestamp_ns = info.hw_timestamp_ns;
+            header.stamp.sys_timestamp_ns = info.sys_timestamp_ns;
+            if info.clipped_samples > 0 {
+                header.stamp.flags |= FLAG_ADC_CLIPPED;
+            }
+            header.stamp.flags |= measurement_flags(&info);
+            if burst.is_some() {
+                header.stamp.flags |= FLAG_PAYLOAD;
+            }
+            let sent = burst.as_ref().map(|b| b.sent.as_slice());
+            let measured = Measured { rx: buffer.as_slice(), sent, clipped_samples: info.clipped_samples };
+            let result = process_and_publish(&mut pipeline, &publisher, &mut outputs, header, measured, |h| {
+                // Looked up after the DSP, the latest moment before the outputs need it: a tracker's
+                // pose of this frame's time has had the acquisition and processing time to arrive.
+                if let Some(source) = pose_source.as_mut() {
+                    match source.pose(&info) {
+                        Some(pose) => {
+                            h.stamp.position_m = pose.position_m;
+                            h.stamp.orientation_xyzw = pose.orientation_xyzw;
+                            h.stamp.flags |= FLAG_POSE_VALID;
+                        }
+                        None => {
+                            stats.frames_without_pose.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    if let Some(c) = source.counters() {
+                        stats.poses_accepted.store(c.accepted, Ordering::Relaxed);
+                        stats.poses_rejected.store(c.rejected(), Ordering::Relaxed);
+                    }
+                }
+            });
+            // The buffers go back before anything else can fail.
+            if let (Some(burst), Some(back)) = (burst, bursts_back.as_ref()) {
+                let _ = back.send(burst);
+            }
+            if free.send(buffer).is_err() {
+                break;
+            }
+            match result {
+                Ok(()) => {}
+                Err(FramePublishError::Output(e)) => {
+                    stats.publish_errors.fetch_add(1, Ordering::Relaxed);
+                    warn!("{e}");
+                }
+                Err(FramePublishError::RadioFrame(e)) => {
+                    stats.publish_errors.fetch_add(1, Ordering::Relaxed);
+                    warn!("{e}");
+                    continue;
+                }
+            }
+            let processing_us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
+            let now_ns = crate::stats::unix_time_ns();
+            let latency_us = (now_ns.saturating_sub(info.sys_timestamp_ns) / 1000).min(u32::MAX as u64) as u32;
+            stats.record_frame(info.hw_timestamp_ns, latency_us, processing_us);
+            published += 1;
+            if max_frames.is_some_and(|m| published >= m) {
+                info!(published, "frame limit reached");
+                stop.store(true, Ordering::SeqCst);
+                break;
+            }
+        }
+        Ok(())
+    }
 }

@@ -15,7 +15,7 @@ use rascene_dsp::window::RangeWindow;
 use rascene_hwsim::{Pacing, PointTarget, Scene, SimBoard, SimConfig};
 use rascene_proto::geometry::ArrayGeometry;
 use rascene_proto::numerology::OfdmNumerology;
-use rascene_proto::radio_frame::RadioFrameHeader;
+use rascene_proto::radio_frame::{FrameStamp, RadioFrameHeader};
 use rascene_proto::schedule::FrameSchedule;
 use rascene_proto::Complex32;
 use rascened::board::sim::backend::{board_parts, rx_buffer};
@@ -251,13 +251,10 @@ fn pose_interpolation_and_the_keyframe_window_allocate_nothing() {
     let frame_values = vec![1.5f32; layout.elements()];
     let mut out = vec![MaybeUninit::<f32>::uninit(); window.max_len()];
     let frame = |k: u64, window: &mut KeyframeWindow, out: &mut [MaybeUninit<f32>]| {
-        let header = RadioFrameHeader {
-            sequence: k,
-            hw_timestamp_ns: k * 100 * MS,
-            flags: FLAG_POSE_VALID,
-            ..Default::default()
-        };
-        if window.is_keyframe(header.hw_timestamp_ns) {
+        let stamp =
+            FrameStamp { sequence: k, hw_timestamp_ns: k * 100 * MS, flags: FLAG_POSE_VALID, ..Default::default() };
+        let header = RadioFrameHeader { stamp, ..Default::default() };
+        if window.is_keyframe(header.stamp.hw_timestamp_ns) {
             window.store(&header, |slot| {
                 for (s, v) in slot.iter_mut().zip(&frame_values) {
                     s.write(*v);

@@ -208,6 +208,18 @@ impl Grid {
         self.n_range * self.angles()
     }
 
+    /// One line for a log: "82 ranges 0.12-9.88 m x 61 elevations x 121 azimuths".
+    pub fn summary(&self) -> String {
+        format!(
+            "{} ranges {:.2}-{:.2} m x {} elevations x {} azimuths",
+            self.n_range,
+            self.range_start_m(),
+            self.range_start_m() + (self.n_range - 1) as f64 * self.range_step_m,
+            self.n_elevation,
+            self.n_azimuth
+        )
+    }
+
     pub fn range_start_m(&self) -> f64 {
         self.first_bin as f64 * self.range_step_m
     }

@@ -180,15 +180,7 @@ impl KeyframeWindow {
         self.count = (self.count + 1).min(self.capacity);
         let e = self.elements;
         fill(&mut self.data[self.newest * e..][..e]);
-        self.slots[self.newest] = WindowSlot {
-            sequence: frame.sequence,
-            hw_timestamp_ns: frame.hw_timestamp_ns,
-            sys_timestamp_ns: frame.sys_timestamp_ns,
-            flags: frame.flags,
-            position_m: frame.position_m,
-            orientation_xyzw: frame.orientation_xyzw,
-            ..WindowSlot::default()
-        };
+        self.slots[self.newest] = WindowSlot { stamp: frame.stamp, ..WindowSlot::default() };
     }
 
     /// Ring index of window slot `s` (0 the oldest).
@@ -214,12 +206,7 @@ impl KeyframeWindow {
             return h;
         }
         let reference = self.slots[self.newest];
-        h.sequence = reference.sequence;
-        h.hw_timestamp_ns = reference.hw_timestamp_ns;
-        h.sys_timestamp_ns = reference.sys_timestamp_ns;
-        h.flags = reference.flags;
-        h.position_m = reference.position_m;
-        h.orientation_xyzw = reference.orientation_xyzw;
+        h.stamp = reference.stamp;
         let g_r_inverse = pose_of(&reference).map(|g| g.inverse());
         for s in 0..self.count {
             let mut slot = self.slots[self.ring_index(s)];
@@ -252,33 +239,34 @@ impl KeyframeWindow {
 
 /// G: the slot's pose as a rigid transform sensor -> world, when valid.
 fn pose_of(slot: &WindowSlot) -> Option<Isometry3<f64>> {
-    if slot.flags & FLAG_POSE_VALID == 0 {
+    if slot.stamp.flags & FLAG_POSE_VALID == 0 {
         return None;
     }
-    let [x, y, z, w] = slot.orientation_xyzw;
+    let [x, y, z, w] = slot.stamp.orientation_xyzw;
     let rotation = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-    Some(Isometry3::from_parts(Translation3::from(slot.position_m), rotation))
+    Some(Isometry3::from_parts(Translation3::from(slot.stamp.position_m), rotation))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use nalgebra::{Point3, Vector3};
+    use rascene_proto::radio_frame::FrameStamp;
 
     const MS: u64 = 1_000_000;
     const FRAME_NS: u64 = 100 * MS;
 
     fn frame(sequence: u64, t_ns: u64, position_m: [f64; 3], q: UnitQuaternion<f64>) -> RadioFrameHeader {
         let c = q.quaternion();
-        RadioFrameHeader {
+        let stamp = FrameStamp {
             sequence,
             hw_timestamp_ns: t_ns,
             sys_timestamp_ns: 1_700_000_000_000_000_000 + t_ns,
             flags: FLAG_POSE_VALID,
             position_m,
             orientation_xyzw: [c.i, c.j, c.k, c.w],
-            ..RadioFrameHeader::default()
-        }
+        };
+        RadioFrameHeader { stamp, ..RadioFrameHeader::default() }
     }
 
     fn small_layout() -> FrameLayout {
@@ -322,7 +310,7 @@ mod tests {
         let mut windows = Vec::new();
         for k in 0..30u64 {
             let f = frame(k, k * FRAME_NS, [0.0; 3], UnitQuaternion::identity());
-            if w.is_keyframe(f.hw_timestamp_ns) {
+            if w.is_keyframe(f.stamp.hw_timestamp_ns) {
                 w.store(&f, |slot| {
                     for (i, v) in slot.iter_mut().enumerate() {
                         v.write((k * 100 + i as u64) as f32);
@@ -334,20 +322,20 @@ mod tests {
         // Keyframes 0, 5, 10, ...: one window each.
         assert_eq!(windows.len(), 6);
         let sequences: Vec<Vec<u64>> =
-            windows.iter().map(|(h, _)| h.used_slots().iter().map(|s| s.sequence).collect()).collect();
+            windows.iter().map(|(h, _)| h.used_slots().iter().map(|s| s.stamp.sequence).collect()).collect();
         assert_eq!(
             sequences,
             [vec![0], vec![0, 5], vec![0, 5, 10], vec![5, 10, 15], vec![10, 15, 20], vec![15, 20, 25]]
         );
         let (h, data) = windows.last().unwrap();
         assert_eq!((h.frames, h.capacity, h.elements_per_frame, h.number_of_elements), (3, 3, 6, 18));
-        assert_eq!((h.sequence, h.hw_timestamp_ns, h.period_ns), (25, 2500 * MS, 500 * MS));
+        assert_eq!((h.stamp.sequence, h.stamp.hw_timestamp_ns, h.period_ns), (25, 2500 * MS, 500 * MS));
         assert_eq!(h.slots[3], WindowSlot::default());
         let expected: Vec<f32> =
             [15u64, 20, 25].iter().flat_map(|k| (0..6).map(move |i| (k * 100 + i) as f32)).collect();
         assert_eq!(*data, expected);
         for s in h.used_slots() {
-            assert_eq!(s.hw_timestamp_ns, s.sequence * FRAME_NS);
+            assert_eq!(s.stamp.hw_timestamp_ns, s.stamp.sequence * FRAME_NS);
         }
     }
 
@@ -363,22 +351,22 @@ mod tests {
         for k in 0..=80u64 {
             let t = k as f64 * 0.1;
             let f = frame(k, k * FRAME_NS, [1.0 + 0.5 * t, 2.0, 0.3], yaw);
-            if w.is_keyframe(f.hw_timestamp_ns) {
+            if w.is_keyframe(f.stamp.hw_timestamp_ns) {
                 w.store(&f, |slot| slot.fill(MaybeUninit::new(0.0)));
             }
         }
         let h = w.header();
         assert_eq!(h.frames, 5);
         let slots = h.used_slots();
-        assert_eq!(slots.iter().map(|s| s.sequence).collect::<Vec<_>>(), [0, 20, 40, 60, 80]);
+        assert_eq!(slots.iter().map(|s| s.stamp.sequence).collect::<Vec<_>>(), [0, 20, 40, 60, 80]);
         for s in slots {
             assert_eq!(s.relative_valid, 1);
-            let dt = (h.hw_timestamp_ns - s.hw_timestamp_ns) as f64 * 1e-9;
+            let dt = (h.stamp.hw_timestamp_ns - s.stamp.hw_timestamp_ns) as f64 * 1e-9;
             let [x, y, z] = s.relative_position_m;
             assert!(
                 x.abs() < 1e-12 && (y - 0.5 * dt).abs() < 1e-12 && z.abs() < 1e-12,
                 "slot {}: {:?}",
-                s.sequence,
+                s.stamp.sequence,
                 [x, y, z]
             );
             let q = s.relative_orientation_xyzw;
@@ -406,7 +394,7 @@ mod tests {
         for k in [0u64, 10] {
             let (p, q) = g(k as f64 * 0.1);
             let f = frame(k, k * FRAME_NS, p, q);
-            assert!(w.is_keyframe(f.hw_timestamp_ns));
+            assert!(w.is_keyframe(f.stamp.hw_timestamp_ns));
             w.store(&f, |slot| slot.fill(MaybeUninit::new(0.0)));
         }
         let h = w.header();
@@ -440,7 +428,7 @@ mod tests {
         let config = WindowConfig { enabled: true, period_s: 1.0, frames: 2 };
         let mut w = KeyframeWindow::new(&config, small_layout(), FRAME_NS);
         let mut without = frame(0, 0, [5.0, 0.0, 0.0], UnitQuaternion::identity());
-        without.flags = 0;
+        without.stamp.flags = 0;
         assert!(w.is_keyframe(0));
         w.store(&without, |slot| slot.fill(MaybeUninit::new(0.0)));
         assert!(w.is_keyframe(1000 * MS));

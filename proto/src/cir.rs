@@ -11,7 +11,7 @@
 //! divided by the number of valid subcarriers; for the Hadamard schedule after decoding.
 //! Beamforming them by the seed paper's Eq. (3) with the array geometry gives the radio frame.
 
-use crate::radio_frame::RadioFrameHeader;
+use crate::radio_frame::FrameStamp;
 // The derive names the trait unqualified.
 #[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -34,18 +34,8 @@ crate::described_struct! {
         pub magic: u32,
         /// [`VERSION`].
         pub version: u32,
-        /// The radio frame's `sequence` (board frame counter).
-        pub sequence: u64,
-        /// Frame start, board clock, ns.
-        pub hw_timestamp_ns: u64,
-        /// Frame start, CLOCK_REALTIME, ns.
-        pub sys_timestamp_ns: u64,
-        /// The radio frame's `FLAG_*` bits.
-        pub flags: u64,
-        /// Sensor position in the world frame, m.
-        pub position_m: [f64; 3],
-        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
-        pub orientation_xyzw: [f64; 4],
+        /// The radio frame's stamp (sequence, timestamps, flags, pose), copied from its header.
+        pub stamp: FrameStamp,
         /// [pairs, n_range]: pair p = tx * 16 + rx; complex value (p, r) at payload
         /// [2 (p n_range + r)] (re) and [2 (p n_range + r) + 1] (im).
         pub dims: [u32; 2],
@@ -67,12 +57,7 @@ impl Default for CirHeader {
         CirHeader {
             magic: MAGIC,
             version: VERSION,
-            sequence: 0,
-            hw_timestamp_ns: 0,
-            sys_timestamp_ns: 0,
-            flags: 0,
-            position_m: [0.0; 3],
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            stamp: FrameStamp::default(),
             dims: [0; 2],
             number_of_elements: 0,
             range_start_m: 0.0,
@@ -85,16 +70,6 @@ impl Default for CirHeader {
 }
 
 impl CirHeader {
-    /// Copies the per-frame fields (sequence, timestamps, flags, pose) of `frame`.
-    pub fn stamp_from(&mut self, frame: &RadioFrameHeader) {
-        self.sequence = frame.sequence;
-        self.hw_timestamp_ns = frame.hw_timestamp_ns;
-        self.sys_timestamp_ns = frame.sys_timestamp_ns;
-        self.flags = frame.flags;
-        self.position_m = frame.position_m;
-        self.orientation_xyzw = frame.orientation_xyzw;
-    }
-
     /// Index of the real part of pair `pair`'s range bin `r` in the payload.
     pub fn index(&self, pair: usize, r: usize) -> usize {
         2 * (pair * self.dims[1] as usize + r)
@@ -104,6 +79,7 @@ impl CirHeader {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::radio_frame::RadioFrameHeader;
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]
@@ -111,18 +87,9 @@ mod tests {
         assert_eq!(size_of::<CirHeader>(), 128);
         assert_eq!(align_of::<CirHeader>(), 8);
         let offsets = [
-            (offset_of!(CirHeader, sequence), offset_of!(RadioFrameHeader, sequence)),
-            (offset_of!(CirHeader, flags), offset_of!(RadioFrameHeader, flags)),
-            (offset_of!(CirHeader, position_m), offset_of!(RadioFrameHeader, position_m)),
-            (offset_of!(CirHeader, orientation_xyzw), offset_of!(RadioFrameHeader, orientation_xyzw)),
+            (offset_of!(CirHeader, stamp), 8),
             (offset_of!(CirHeader, magic), 0),
             (offset_of!(CirHeader, version), 4),
-            (offset_of!(CirHeader, sequence), 8),
-            (offset_of!(CirHeader, hw_timestamp_ns), 16),
-            (offset_of!(CirHeader, sys_timestamp_ns), 24),
-            (offset_of!(CirHeader, flags), 32),
-            (offset_of!(CirHeader, position_m), 40),
-            (offset_of!(CirHeader, orientation_xyzw), 64),
             (offset_of!(CirHeader, dims), 96),
             (offset_of!(CirHeader, number_of_elements), 104),
             (offset_of!(CirHeader, range_start_m), 108),

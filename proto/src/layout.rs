@@ -101,6 +101,19 @@ impl<T: FieldType, const N: usize> FieldType for [T; N] {
     const COUNT: usize = T::COUNT * N;
 }
 
+/// A field of a described struct as the fields it is made of: a scalar or an array is one
+/// field of its own name; a described struct embedded in another ([`crate::radio_frame::FrameStamp`])
+/// is its own fields, under their own names, moved to where it lies.
+pub trait FieldSet {
+    fn fields_at(name: &'static str, offset: usize) -> Vec<Field>;
+}
+
+impl<T: FieldType> FieldSet for T {
+    fn fields_at(name: &'static str, offset: usize) -> Vec<Field> {
+        vec![Field { name, offset, scalar: T::SCALAR, count: T::COUNT }]
+    }
+}
+
 /// Defines a `#[repr(C)]` message struct with its cross-language type name (with the `ipc`
 /// feature it derives iceoryx2's `ZeroCopySend` under that name) and implements [`Described`] for
 /// it from the same field list, so the table cannot leave a field out or misstate a type:
@@ -134,13 +147,24 @@ macro_rules! described_struct {
                     type_name: $type_name,
                     size: ::std::mem::size_of::<$name>(),
                     align: ::std::mem::align_of::<$name>(),
-                    fields: vec![$($crate::layout::Field {
-                        name: stringify!($field),
-                        offset: ::std::mem::offset_of!($name, $field),
-                        scalar: <$fty as $crate::layout::FieldType>::SCALAR,
-                        count: <$fty as $crate::layout::FieldType>::COUNT,
-                    }),*],
+                    fields: [$(<$fty as $crate::layout::FieldSet>::fields_at(
+                        stringify!($field),
+                        ::std::mem::offset_of!($name, $field),
+                    )),*]
+                    .into_iter()
+                    .flatten()
+                    .collect(),
                 }
+            }
+        }
+
+        impl $crate::layout::FieldSet for $name {
+            fn fields_at(_: &'static str, offset: usize) -> Vec<$crate::layout::Field> {
+                let mut fields = <$name as $crate::layout::Described>::layout().fields;
+                for field in &mut fields {
+                    field.offset += offset;
+                }
+                fields
             }
         }
     };
@@ -151,7 +175,7 @@ mod tests {
     use super::*;
     use crate::cir::CirHeader;
     use crate::points::{Point, PointsHeader};
-    use crate::radio_frame::RadioFrameHeader;
+    use crate::radio_frame::{FrameStamp, RadioFrameHeader};
     use crate::raw::{CalibrationHeader, ConfigHeader, RawFrameHeader};
     use crate::status::DaemonStatus;
     use crate::voxel_grid::VoxelGridHeader;
@@ -159,6 +183,7 @@ mod tests {
     #[test]
     fn every_described_type_is_tiled_by_its_fields() {
         for layout in [
+            FrameStamp::layout(),
             RadioFrameHeader::layout(),
             VoxelGridHeader::layout(),
             PointsHeader::layout(),
@@ -192,5 +217,21 @@ mod tests {
         let field = |name| layout.fields.iter().find(|f| f.name == name).unwrap().clone();
         assert_eq!(field("position_m"), Field { name: "position_m", offset: 40, scalar: Scalar::F64, count: 3 });
         assert_eq!(field("peak"), Field { name: "peak", offset: 140, scalar: Scalar::F32, count: 1 });
+        // The embedded stamp's fields under their own names, where they lie in the header.
+        let names: Vec<_> = layout.fields.iter().map(|f| f.name).take(8).collect();
+        assert_eq!(
+            names,
+            [
+                "magic",
+                "version",
+                "sequence",
+                "hw_timestamp_ns",
+                "sys_timestamp_ns",
+                "flags",
+                "position_m",
+                "orientation_xyzw"
+            ]
+        );
+        assert_eq!((FrameStamp::layout().size, FrameStamp::layout().align), (88, 8));
     }
 }

@@ -5,7 +5,7 @@
 //! event service of the same name is notified once per frame. Same QoS as the radio frame
 //! ([`crate::radio_frame::qos`]).
 
-use crate::radio_frame::RadioFrameHeader;
+use crate::radio_frame::FrameStamp;
 // The derive names the trait unqualified.
 #[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -61,18 +61,8 @@ crate::described_struct! {
         pub magic: u32,
         /// [`VERSION`].
         pub version: u32,
-        /// The radio frame's `sequence` (board frame counter).
-        pub sequence: u64,
-        /// Frame start, board clock, ns.
-        pub hw_timestamp_ns: u64,
-        /// Frame start, CLOCK_REALTIME, ns.
-        pub sys_timestamp_ns: u64,
-        /// The radio frame's `FLAG_*` bits.
-        pub flags: u64,
-        /// Sensor position in the world frame, m.
-        pub position_m: [f64; 3],
-        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
-        pub orientation_xyzw: [f64; 4],
+        /// The radio frame's stamp (sequence, timestamps, flags, pose), copied from its header.
+        pub stamp: FrameStamp,
         /// Points in the payload.
         pub number_of_elements: u32,
         /// Detections of the frame before the `max_points` limit kept the strongest.
@@ -90,12 +80,7 @@ impl Default for PointsHeader {
         PointsHeader {
             magic: MAGIC,
             version: VERSION,
-            sequence: 0,
-            hw_timestamp_ns: 0,
-            sys_timestamp_ns: 0,
-            flags: 0,
-            position_m: [0.0; 3],
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            stamp: FrameStamp::default(),
             number_of_elements: 0,
             detections: 0,
             threshold_db: 0.0,
@@ -104,21 +89,12 @@ impl Default for PointsHeader {
     }
 }
 
-impl PointsHeader {
-    /// Copies the per-frame fields (sequence, timestamps, flags, pose) of `frame`.
-    pub fn stamp_from(&mut self, frame: &RadioFrameHeader) {
-        self.sequence = frame.sequence;
-        self.hw_timestamp_ns = frame.hw_timestamp_ns;
-        self.sys_timestamp_ns = frame.sys_timestamp_ns;
-        self.flags = frame.flags;
-        self.position_m = frame.position_m;
-        self.orientation_xyzw = frame.orientation_xyzw;
-    }
-}
+impl PointsHeader {}
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::radio_frame::RadioFrameHeader;
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]
@@ -139,12 +115,7 @@ mod tests {
         let offsets = [
             (offset_of!(PointsHeader, magic), 0),
             (offset_of!(PointsHeader, version), 4),
-            (offset_of!(PointsHeader, sequence), 8),
-            (offset_of!(PointsHeader, hw_timestamp_ns), 16),
-            (offset_of!(PointsHeader, sys_timestamp_ns), 24),
-            (offset_of!(PointsHeader, flags), 32),
-            (offset_of!(PointsHeader, position_m), 40),
-            (offset_of!(PointsHeader, orientation_xyzw), 64),
+            (offset_of!(PointsHeader, stamp), 8),
             (offset_of!(PointsHeader, number_of_elements), 96),
             (offset_of!(PointsHeader, detections), 100),
             (offset_of!(PointsHeader, threshold_db), 104),
@@ -153,7 +124,10 @@ mod tests {
         for (i, (got, want)) in offsets.iter().enumerate() {
             assert_eq!(got, want, "field {i}");
         }
-        assert_eq!(offset_of!(PointsHeader, orientation_xyzw), offset_of!(RadioFrameHeader, orientation_xyzw));
+        assert_eq!(
+            offset_of!(PointsHeader, stamp.orientation_xyzw),
+            offset_of!(RadioFrameHeader, stamp.orientation_xyzw)
+        );
     }
 
     #[cfg(feature = "ipc")]

@@ -101,6 +101,52 @@ pub fn service_name(prefix: &str, suffix: &str) -> String {
 }
 
 crate::described_struct! {
+    #[type_name("rascene::FrameStamp")]
+    /// What every per-frame message says about its radio frame, in the same 88 bytes at byte 8
+    /// of every header (at byte 0 of a window slot): which frame, when, whether it is a
+    /// measurement, and where the sensor was. A derived output's stamp is its radio frame's,
+    /// copied whole. Alignment 8, field order fixed; in the layout tables (MESSAGES.md, Python,
+    /// recordings) its fields appear under their own names.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct FrameStamp {
+        /// Board frame counter; a gap means frames were lost.
+        pub sequence: u64,
+        /// Frame start, board clock, ns.
+        pub hw_timestamp_ns: u64,
+        /// Frame start, CLOCK_REALTIME, ns.
+        pub sys_timestamp_ns: u64,
+        /// `FLAG_*` bits (bit 0, [`FLAG_POSE_VALID`]: `position_m` and `orientation_xyzw` hold a pose).
+        pub flags: u64,
+        /// Sensor position in the world frame, m.
+        pub position_m: [f64; 3],
+        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
+        pub orientation_xyzw: [f64; 4],
+    }
+}
+
+impl Default for FrameStamp {
+    fn default() -> Self {
+        FrameStamp {
+            sequence: 0,
+            hw_timestamp_ns: 0,
+            sys_timestamp_ns: 0,
+            flags: 0,
+            position_m: [0.0; 3],
+            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        }
+    }
+}
+
+impl FrameStamp {
+    /// The frame measured the scene: RF was on for its whole burst and its samples are whole
+    /// (no bit of [`FLAGS_NOT_A_MEASUREMENT`]).
+    pub fn is_measurement(&self) -> bool {
+        self.flags & FLAGS_NOT_A_MEASUREMENT == 0
+    }
+}
+
+crate::described_struct! {
     #[type_name("rascene::RadioFrameHeader")]
     /// The header of every radio frame. 144 bytes, alignment 8, field order fixed.
     #[repr(C)]
@@ -110,18 +156,8 @@ crate::described_struct! {
         pub magic: u32,
         /// [`VERSION`].
         pub version: u32,
-        /// Board frame counter; a gap means frames were lost.
-        pub sequence: u64,
-        /// Frame start, board clock, ns.
-        pub hw_timestamp_ns: u64,
-        /// Frame start, CLOCK_REALTIME, ns.
-        pub sys_timestamp_ns: u64,
-        /// `FLAG_*` bits.
-        pub flags: u64,
-        /// Sensor position in the world frame, m.
-        pub position_m: [f64; 3],
-        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
-        pub orientation_xyzw: [f64; 4],
+        /// The frame's sequence, timestamps, flags and pose.
+        pub stamp: FrameStamp,
         /// [n_range, n_elevation, n_azimuth]; payload index (r * n_el + e) * n_az + a.
         pub dims: [u32; 3],
         /// n_range * n_elevation * n_azimuth.
@@ -147,12 +183,7 @@ impl Default for RadioFrameHeader {
         RadioFrameHeader {
             magic: MAGIC,
             version: VERSION,
-            sequence: 0,
-            hw_timestamp_ns: 0,
-            sys_timestamp_ns: 0,
-            flags: 0,
-            position_m: [0.0; 3],
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            stamp: FrameStamp::default(),
             dims: [0; 3],
             number_of_elements: 0,
             range_start_m: 0.0,
@@ -168,10 +199,9 @@ impl Default for RadioFrameHeader {
 }
 
 impl RadioFrameHeader {
-    /// The frame measured the scene: RF was on for its whole burst and its samples are whole
-    /// (no bit of [`FLAGS_NOT_A_MEASUREMENT`]).
+    /// See [`FrameStamp::is_measurement`].
     pub fn is_measurement(&self) -> bool {
-        self.flags & FLAGS_NOT_A_MEASUREMENT == 0
+        self.stamp.is_measurement()
     }
 
     /// Payload index of cell (range r, elevation e, azimuth a).
@@ -211,12 +241,12 @@ mod tests {
         let offsets = [
             (offset_of!(RadioFrameHeader, magic), 0),
             (offset_of!(RadioFrameHeader, version), 4),
-            (offset_of!(RadioFrameHeader, sequence), 8),
-            (offset_of!(RadioFrameHeader, hw_timestamp_ns), 16),
-            (offset_of!(RadioFrameHeader, sys_timestamp_ns), 24),
-            (offset_of!(RadioFrameHeader, flags), 32),
-            (offset_of!(RadioFrameHeader, position_m), 40),
-            (offset_of!(RadioFrameHeader, orientation_xyzw), 64),
+            (offset_of!(RadioFrameHeader, stamp.sequence), 8),
+            (offset_of!(RadioFrameHeader, stamp.hw_timestamp_ns), 16),
+            (offset_of!(RadioFrameHeader, stamp.sys_timestamp_ns), 24),
+            (offset_of!(RadioFrameHeader, stamp.flags), 32),
+            (offset_of!(RadioFrameHeader, stamp.position_m), 40),
+            (offset_of!(RadioFrameHeader, stamp.orientation_xyzw), 64),
             (offset_of!(RadioFrameHeader, dims), 96),
             (offset_of!(RadioFrameHeader, number_of_elements), 108),
             (offset_of!(RadioFrameHeader, range_start_m), 112),

@@ -13,7 +13,7 @@
 //! The Rx burst, the X, the calibration and those sections are everything the pipeline reads:
 //! reprocessing them reproduces the radio frame bit for bit.
 
-use crate::radio_frame::{OutputQos, RadioFrameHeader};
+use crate::radio_frame::{FrameStamp, OutputQos};
 // The derive names the trait unqualified.
 #[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -63,14 +63,8 @@ crate::described_struct! {
         pub magic: u32,
         /// [`VERSION`].
         pub version: u32,
-        /// The radio frame's `sequence` (board frame counter).
-        pub sequence: u64,
-        pub hw_timestamp_ns: u64,
-        pub sys_timestamp_ns: u64,
-        /// The radio frame's flags.
-        pub flags: u64,
-        pub position_m: [f64; 3],
-        pub orientation_xyzw: [f64; 4],
+        /// The radio frame's stamp (sequence, timestamps, flags, pose), copied from its header.
+        pub stamp: FrameStamp,
         /// Payload bytes: `rx_bytes + 8 * sent_symbols * valid_subcarriers`.
         pub number_of_elements: u32,
         /// The Rx burst at the start of the payload: int16 I, int16 Q interleaved, little-endian,
@@ -99,12 +93,7 @@ impl Default for RawFrameHeader {
         RawFrameHeader {
             magic: MAGIC,
             version: VERSION,
-            sequence: 0,
-            hw_timestamp_ns: 0,
-            sys_timestamp_ns: 0,
-            flags: 0,
-            position_m: [0.0; 3],
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            stamp: FrameStamp::default(),
             number_of_elements: 0,
             rx_bytes: 0,
             symbols: 0,
@@ -120,16 +109,6 @@ impl Default for RawFrameHeader {
 }
 
 impl RawFrameHeader {
-    /// Copies the per-frame fields (sequence, timestamps, flags, pose) of `frame`.
-    pub fn stamp_from(&mut self, frame: &RadioFrameHeader) {
-        self.sequence = frame.sequence;
-        self.hw_timestamp_ns = frame.hw_timestamp_ns;
-        self.sys_timestamp_ns = frame.sys_timestamp_ns;
-        self.flags = frame.flags;
-        self.position_m = frame.position_m;
-        self.orientation_xyzw = frame.orientation_xyzw;
-    }
-
     /// The payload bytes of a frame that sent `sent_symbols` symbols of exact X.
     pub fn payload_bytes(rx_bytes: usize, sent_symbols: usize, valid_subcarriers: usize) -> usize {
         rx_bytes + 8 * sent_symbols * valid_subcarriers
@@ -207,15 +186,19 @@ impl Default for CalibrationHeader {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::radio_frame::RadioFrameHeader;
 
     #[test]
     fn layouts_are_the_documented_ones() {
         assert_eq!((std::mem::size_of::<RawFrameHeader>(), std::mem::align_of::<RawFrameHeader>()), (136, 8));
         assert_eq!((std::mem::size_of::<CalibrationHeader>(), std::mem::align_of::<CalibrationHeader>()), (40, 8));
-        assert_eq!(std::mem::offset_of!(RawFrameHeader, sequence), std::mem::offset_of!(RadioFrameHeader, sequence));
         assert_eq!(
-            std::mem::offset_of!(RawFrameHeader, orientation_xyzw),
-            std::mem::offset_of!(RadioFrameHeader, orientation_xyzw)
+            std::mem::offset_of!(RawFrameHeader, stamp.sequence),
+            std::mem::offset_of!(RadioFrameHeader, stamp.sequence)
+        );
+        assert_eq!(
+            std::mem::offset_of!(RawFrameHeader, stamp.orientation_xyzw),
+            std::mem::offset_of!(RadioFrameHeader, stamp.orientation_xyzw)
         );
         assert_eq!(std::mem::offset_of!(RawFrameHeader, calibration_crc32), 124);
     }

@@ -5,7 +5,7 @@
 //! [`VoxelGridHeader`]; an event service of the same name is notified once per frame. Same QoS
 //! as the radio frame ([`crate::radio_frame::qos`]).
 
-use crate::radio_frame::RadioFrameHeader;
+use crate::radio_frame::FrameStamp;
 // The derive names the trait unqualified.
 #[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -28,18 +28,8 @@ crate::described_struct! {
         pub magic: u32,
         /// [`VERSION`].
         pub version: u32,
-        /// The radio frame's `sequence` (board frame counter).
-        pub sequence: u64,
-        /// Frame start, board clock, ns.
-        pub hw_timestamp_ns: u64,
-        /// Frame start, CLOCK_REALTIME, ns.
-        pub sys_timestamp_ns: u64,
-        /// The radio frame's `FLAG_*` bits.
-        pub flags: u64,
-        /// Sensor position in the world frame, m.
-        pub position_m: [f64; 3],
-        /// Sensor orientation in the world frame, unit quaternion x, y, z, w.
-        pub orientation_xyzw: [f64; 4],
+        /// The radio frame's stamp (sequence, timestamps, flags, pose), copied from its header.
+        pub stamp: FrameStamp,
         /// [n_x, n_y, n_z]; payload index (ix * n_y + iy) * n_z + iz.
         pub dims: [u32; 3],
         /// n_x * n_y * n_z.
@@ -57,12 +47,7 @@ impl Default for VoxelGridHeader {
         VoxelGridHeader {
             magic: MAGIC,
             version: VERSION,
-            sequence: 0,
-            hw_timestamp_ns: 0,
-            sys_timestamp_ns: 0,
-            flags: 0,
-            position_m: [0.0; 3],
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            stamp: FrameStamp::default(),
             dims: [0; 3],
             number_of_elements: 0,
             origin_m: [0.0; 3],
@@ -72,16 +57,6 @@ impl Default for VoxelGridHeader {
 }
 
 impl VoxelGridHeader {
-    /// Copies the per-frame fields (sequence, timestamps, flags, pose) of `frame`.
-    pub fn stamp_from(&mut self, frame: &RadioFrameHeader) {
-        self.sequence = frame.sequence;
-        self.hw_timestamp_ns = frame.hw_timestamp_ns;
-        self.sys_timestamp_ns = frame.sys_timestamp_ns;
-        self.flags = frame.flags;
-        self.position_m = frame.position_m;
-        self.orientation_xyzw = frame.orientation_xyzw;
-    }
-
     /// Payload index of voxel (ix, iy, iz).
     pub fn index(&self, ix: usize, iy: usize, iz: usize) -> usize {
         (ix * self.dims[1] as usize + iy) * self.dims[2] as usize + iz
@@ -117,6 +92,7 @@ impl VoxelGridHeader {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::radio_frame::RadioFrameHeader;
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]
@@ -126,16 +102,7 @@ mod tests {
         let offsets = [
             (offset_of!(VoxelGridHeader, magic), 0),
             (offset_of!(VoxelGridHeader, version), 4),
-            (offset_of!(VoxelGridHeader, sequence), offset_of!(RadioFrameHeader, sequence)),
-            (offset_of!(VoxelGridHeader, hw_timestamp_ns), offset_of!(RadioFrameHeader, hw_timestamp_ns)),
-            (offset_of!(VoxelGridHeader, sys_timestamp_ns), offset_of!(RadioFrameHeader, sys_timestamp_ns)),
-            (offset_of!(VoxelGridHeader, flags), offset_of!(RadioFrameHeader, flags)),
-            (offset_of!(VoxelGridHeader, position_m), offset_of!(RadioFrameHeader, position_m)),
-            (offset_of!(VoxelGridHeader, orientation_xyzw), offset_of!(RadioFrameHeader, orientation_xyzw)),
-            (offset_of!(VoxelGridHeader, sequence), 8),
-            (offset_of!(VoxelGridHeader, flags), 32),
-            (offset_of!(VoxelGridHeader, position_m), 40),
-            (offset_of!(VoxelGridHeader, orientation_xyzw), 64),
+            (offset_of!(VoxelGridHeader, stamp), 8),
             (offset_of!(VoxelGridHeader, dims), 96),
             (offset_of!(VoxelGridHeader, number_of_elements), 108),
             (offset_of!(VoxelGridHeader, origin_m), 112),

@@ -6,7 +6,7 @@
 //! the same name is notified once per window, with its own, smaller QoS ([`QOS`]). One window
 //! holds the whole input of the seed paper's multi-frame network.
 
-use crate::radio_frame::OutputQos;
+use crate::radio_frame::{FrameStamp, OutputQos};
 // The derive names the trait unqualified.
 #[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -43,18 +43,8 @@ pub const CONTENT_RADIO_FRAME: u32 = 2;
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "ipc", derive(iceoryx2::prelude::ZeroCopySend), type_name("rascene::WindowSlot"))]
 pub struct WindowSlot {
-    /// The keyframe's radio frame `sequence`.
-    pub sequence: u64,
-    /// Its frame start, board clock, ns.
-    pub hw_timestamp_ns: u64,
-    /// Its frame start, CLOCK_REALTIME, ns.
-    pub sys_timestamp_ns: u64,
-    /// Its radio frame `FLAG_*` bits (bit 0: `position_m`, `orientation_xyzw` valid).
-    pub flags: u64,
-    /// G_i: the keyframe's sensor pose in the world frame, m.
-    pub position_m: [f64; 3],
-    /// G_i's rotation, unit quaternion x, y, z, w.
-    pub orientation_xyzw: [f64; 4],
+    /// The keyframe's radio frame stamp; its pose is G_i, the keyframe's sensor pose in the world frame.
+    pub stamp: FrameStamp,
     /// T_r<-i = G_r^-1 G_i (r: the window's reference, its newest keyframe): translation, m.
     /// Maps a point of this keyframe's sensor frame into the reference's sensor frame:
     /// `x_r = relative_orientation * x_i + relative_position_m`.
@@ -76,12 +66,7 @@ impl Default for WindowSlot {
             identity[i * 5] = 1.0;
         }
         WindowSlot {
-            sequence: 0,
-            hw_timestamp_ns: 0,
-            sys_timestamp_ns: 0,
-            flags: 0,
-            position_m: [0.0; 3],
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            stamp: FrameStamp::default(),
             relative_position_m: [0.0; 3],
             relative_orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
             relative_matrix: identity,
@@ -101,18 +86,8 @@ pub struct WindowHeader {
     pub magic: u32,
     /// [`VERSION`].
     pub version: u32,
-    /// The reference keyframe's `sequence`.
-    pub sequence: u64,
-    /// The reference keyframe's frame start, board clock, ns.
-    pub hw_timestamp_ns: u64,
-    /// The reference keyframe's frame start, CLOCK_REALTIME, ns.
-    pub sys_timestamp_ns: u64,
-    /// The reference keyframe's `FLAG_*` bits.
-    pub flags: u64,
-    /// G_r: the reference keyframe's sensor pose in the world frame, m.
-    pub position_m: [f64; 3],
-    /// G_r's rotation, unit quaternion x, y, z, w.
-    pub orientation_xyzw: [f64; 4],
+    /// The reference (newest) keyframe's radio frame stamp; its pose is G_r.
+    pub stamp: FrameStamp,
     /// Shape of each frame of the payload: [n_x, n_y, n_z] (voxel grid) or
     /// [n_range, n_elevation, n_azimuth] (radio frame); C order, last axis fastest.
     pub dims: [u32; 3],
@@ -145,12 +120,7 @@ impl Default for WindowHeader {
         WindowHeader {
             magic: MAGIC,
             version: VERSION,
-            sequence: 0,
-            hw_timestamp_ns: 0,
-            sys_timestamp_ns: 0,
-            flags: 0,
-            position_m: [0.0; 3],
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            stamp: FrameStamp::default(),
             dims: [0; 3],
             number_of_elements: 0,
             elements_per_frame: 0,
@@ -183,12 +153,7 @@ mod tests {
         assert_eq!(size_of::<WindowSlot>(), 280);
         assert_eq!(align_of::<WindowSlot>(), 8);
         let offsets = [
-            (offset_of!(WindowSlot, sequence), 0),
-            (offset_of!(WindowSlot, hw_timestamp_ns), 8),
-            (offset_of!(WindowSlot, sys_timestamp_ns), 16),
-            (offset_of!(WindowSlot, flags), 24),
-            (offset_of!(WindowSlot, position_m), 32),
-            (offset_of!(WindowSlot, orientation_xyzw), 56),
+            (offset_of!(WindowSlot, stamp), 0),
             (offset_of!(WindowSlot, relative_position_m), 88),
             (offset_of!(WindowSlot, relative_orientation_xyzw), 112),
             (offset_of!(WindowSlot, relative_matrix), 144),
@@ -208,12 +173,7 @@ mod tests {
         let offsets = [
             (offset_of!(WindowHeader, magic), 0),
             (offset_of!(WindowHeader, version), 4),
-            (offset_of!(WindowHeader, sequence), offset_of!(RadioFrameHeader, sequence)),
-            (offset_of!(WindowHeader, hw_timestamp_ns), offset_of!(RadioFrameHeader, hw_timestamp_ns)),
-            (offset_of!(WindowHeader, sys_timestamp_ns), offset_of!(RadioFrameHeader, sys_timestamp_ns)),
-            (offset_of!(WindowHeader, flags), offset_of!(RadioFrameHeader, flags)),
-            (offset_of!(WindowHeader, position_m), offset_of!(RadioFrameHeader, position_m)),
-            (offset_of!(WindowHeader, orientation_xyzw), offset_of!(RadioFrameHeader, orientation_xyzw)),
+            (offset_of!(WindowHeader, stamp), 8),
             (offset_of!(WindowHeader, dims), 96),
             (offset_of!(WindowHeader, number_of_elements), 108),
             (offset_of!(WindowHeader, elements_per_frame), 112),
@@ -229,7 +189,7 @@ mod tests {
             assert_eq!(got, want, "field {i}");
         }
         // A slot's radio-frame fields sit as in the radio frame header, 8 bytes earlier.
-        assert_eq!(offset_of!(WindowSlot, position_m) + 8, offset_of!(RadioFrameHeader, position_m));
+        assert_eq!(offset_of!(WindowSlot, stamp.position_m) + 8, offset_of!(RadioFrameHeader, stamp.position_m));
     }
 
     #[cfg(feature = "ipc")]

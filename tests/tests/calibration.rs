@@ -264,7 +264,7 @@ fn calibrate_command_writes_a_file_the_daemon_applies() {
     sim.daemon.request_stop();
     sim.daemon.join().unwrap();
     let frame = frames.last().expect("frames");
-    assert_ne!(frame.header.flags & rascene_proto::radio_frame::FLAG_CALIBRATED, 0, "calibrated bit");
+    assert_ne!(frame.header.stamp.flags & rascene_proto::radio_frame::FLAG_CALIBRATED, 0, "calibrated bit");
     let cell = frame.strongest_beyond(1.0);
     assert!((cell.range_m - 4.0).abs() <= 0.1, "range {}", cell.range_m);
     assert!((cell.azimuth_deg - 20.0).abs() <= 1.0, "azimuth {}", cell.azimuth_deg);

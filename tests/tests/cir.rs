@@ -34,7 +34,10 @@ fn published_pair_cirs_beamform_to_the_radio_frame() {
             received.push((*sample.user_header(), sample.payload().to_vec()));
         }
         if let Some(pair) = radio.iter().find_map(|f| {
-            received.iter().find(|(h, _)| h.sequence == f.header.sequence).map(|c| (f.header.sequence, c.clone()))
+            received
+                .iter()
+                .find(|(h, _)| h.stamp.sequence == f.header.stamp.sequence)
+                .map(|c| (f.header.stamp.sequence, c.clone()))
         }) {
             break pair;
         }
@@ -42,14 +45,14 @@ fn published_pair_cirs_beamform_to_the_radio_frame() {
     sim.daemon.request_stop();
     sim.daemon.join().unwrap();
     let (sequence, (header, payload)) = matched;
-    let frame = radio.iter().find(|f| f.header.sequence == sequence).unwrap();
+    let frame = radio.iter().find(|f| f.header.stamp.sequence == sequence).unwrap();
     assert_eq!((header.magic, header.version), (MAGIC, VERSION));
     let grid = config.grid.resolve(&config.numerology).unwrap();
     assert_eq!(header.dims, [256, grid.n_range as u32]);
     assert_eq!(payload.len(), 2 * 256 * grid.n_range);
     assert_eq!((header.schedule, header.valid_subcarriers), (0, 900));
-    assert_eq!(header.flags, frame.header.flags);
-    assert_ne!(header.flags & FLAG_SIMULATED, 0);
+    assert_eq!(header.stamp.flags, frame.header.stamp.flags);
+    assert_ne!(header.stamp.flags & FLAG_SIMULATED, 0);
     assert_eq!(header.range_step_m, frame.header.range_step_m);
 
     // Every pair sees the target in the 3 m range bin (beyond the leakage's near bins).

@@ -69,7 +69,7 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     // Frames go on with RF off, each flagged as no measurement of the scene once the frames
     // acquired before (at most the three Rx buffers) are out.
     let frames = FrameSubscriber::open(&prefix);
-    let rf_off_bits = |f: &rascene_tests::ReceivedFrame| f.header.flags & FLAGS_NOT_A_MEASUREMENT;
+    let rf_off_bits = |f: &rascene_tests::ReceivedFrame| f.header.stamp.flags & FLAGS_NOT_A_MEASUREMENT;
     let received = frames.receive(6, Duration::from_secs(10));
     assert!(received[4..].iter().all(|f| rf_off_bits(f) == FLAG_RF_OFF), "RF-off frames flagged");
     let (ok, _, err) = rascene(&socket, &["rf-on"]);

@@ -64,12 +64,12 @@ fn lost_to_faults(before: &StatsSnapshot, after: &StatsSnapshot) -> u64 {
 
 fn assert_every_frame_whole(frames: &[ReceivedFrame]) {
     for f in frames {
-        assert_eq!(f.header.flags & FLAG_INCOMPLETE, 0);
+        assert_eq!(f.header.stamp.flags & FLAG_INCOMPLETE, 0);
         let c = f.strongest_beyond(1.0);
         assert!(
             (c.range_m - 3.0).abs() <= f.header.range_step_m as f64 && (c.azimuth_deg - 10.0).abs() <= 2.0,
             "frame {} is damaged: strongest cell {c:?}",
-            f.header.sequence
+            f.header.stamp.sequence
         );
     }
 }

@@ -55,7 +55,7 @@ fn hadamard_gains_the_derived_12_db_over_one_hot_at_the_same_element_power() {
     let one_hot = frames_of(FrameSchedule::OneHot, &rf, 8, "onehot");
     let hadamard = frames_of(FrameSchedule::Hadamard, &rf, 8, "hadamard");
     for f in one_hot.iter().chain(&hadamard) {
-        assert_eq!(f.header.flags & FLAG_ADC_CLIPPED, 0, "frame {} clipped", f.header.sequence);
+        assert_eq!(f.header.stamp.flags & FLAG_ADC_CLIPPED, 0, "frame {} clipped", f.header.stamp.sequence);
     }
 
     let Decoding::Coded { tx_codes, rx_codes } = FrameSchedule::Hadamard.decoding() else {
@@ -83,9 +83,12 @@ fn hadamard_leakage_clips_the_default_adc_full_scale_where_one_hot_does_not() {
     let rf = RfParams::default();
     let one_hot = frames_of(FrameSchedule::OneHot, &rf, 2, "onehot-clip");
     let hadamard = frames_of(FrameSchedule::Hadamard, &rf, 2, "hadamard-clip");
-    assert!(one_hot.iter().all(|f| f.header.flags & FLAG_ADC_CLIPPED == 0), "one-hot: -32 dBm of leakage per symbol");
     assert!(
-        hadamard.iter().all(|f| f.header.flags & FLAG_ADC_CLIPPED != 0),
+        one_hot.iter().all(|f| f.header.stamp.flags & FLAG_ADC_CLIPPED == 0),
+        "one-hot: -32 dBm of leakage per symbol"
+    );
+    assert!(
+        hadamard.iter().all(|f| f.header.stamp.flags & FLAG_ADC_CLIPPED != 0),
         "Hadamard: about -8 dBm of leakage against the -15 dBm full scale"
     );
 }

@@ -128,33 +128,39 @@ fn every_published_frame_is_labelled_with_its_own_counter_timestamp_and_pose_und
     let (mut worst_m, mut worst_sequence) = (0.0f64, 0);
     for pair in frames.windows(2) {
         assert!(
-            pair[1].header.sequence > pair[0].header.sequence,
+            pair[1].header.stamp.sequence > pair[0].header.stamp.sequence,
             "sequence {} after {}: not strictly increasing",
-            pair[1].header.sequence,
-            pair[0].header.sequence
+            pair[1].header.stamp.sequence,
+            pair[0].header.stamp.sequence
         );
     }
     let mut rf_off = 0usize;
     for frame in &frames {
         let h = &frame.header;
-        assert_ne!(h.flags & FLAG_POSE_VALID, 0, "frame {}: the simulator knows every pose", h.sequence);
-        assert!(h.peak > 0.0, "frame {}: an empty frame", h.sequence);
+        assert_ne!(h.stamp.flags & FLAG_POSE_VALID, 0, "frame {}: the simulator knows every pose", h.stamp.sequence);
+        assert!(h.peak > 0.0, "frame {}: an empty frame", h.stamp.sequence);
         let target = frame.strongest_beyond(2.0).value;
-        if h.flags & FLAGS_NOT_A_MEASUREMENT != 0 {
+        if h.stamp.flags & FLAGS_NOT_A_MEASUREMENT != 0 {
             // A stalled daemon let the FPGA watchdog turn RF off: flagged, and truly no echo.
-            assert_eq!(h.flags & FLAGS_NOT_A_MEASUREMENT, FLAG_RF_OFF, "frame {}: flags {:#x}", h.sequence, h.flags);
-            assert!(target < 10.0 * h.noise_floor, "frame {} is flagged RF off but shows an echo", h.sequence);
+            assert_eq!(
+                h.stamp.flags & FLAGS_NOT_A_MEASUREMENT,
+                FLAG_RF_OFF,
+                "frame {}: flags {:#x}",
+                h.stamp.sequence,
+                h.stamp.flags
+            );
+            assert!(target < 10.0 * h.noise_floor, "frame {} is flagged RF off but shows an echo", h.stamp.sequence);
             rf_off += 1;
             continue;
         }
-        assert!(target > 100.0 * h.noise_floor, "frame {}: a measurement without its target", h.sequence);
-        let truth_m = TARGET_Y_M - h.position_m[1];
+        assert!(target > 100.0 * h.noise_floor, "frame {}: a measurement without its target", h.stamp.sequence);
+        let truth_m = TARGET_Y_M - h.stamp.position_m[1];
         let error_m = (measured_range_m(frame) - truth_m).abs();
         if error_m > worst_m {
-            (worst_m, worst_sequence) = (error_m, h.sequence);
+            (worst_m, worst_sequence) = (error_m, h.stamp.sequence);
         }
     }
-    let span = frames.last().unwrap().header.sequence - frames[0].header.sequence + 1;
+    let span = frames.last().unwrap().header.stamp.sequence - frames[0].header.stamp.sequence + 1;
     eprintln!(
         "{} frames ({span} frame starts, {injected} faults injected, {rf_off} flagged RF off; driver {:?}): worst \
          target error {:.2} mm (frame {worst_sequence})",

@@ -24,26 +24,26 @@ fn headers_carry_the_true_pose_and_the_target_range_follows_it() {
     drop(sim);
     for f in &frames {
         let h = &f.header;
-        assert_ne!(h.flags & FLAG_POSE_VALID, 0, "the simulator knows the pose");
-        let t = h.hw_timestamp_ns as f64 * 1e-9;
+        assert_ne!(h.stamp.flags & FLAG_POSE_VALID, 0, "the simulator knows the pose");
+        let t = h.stamp.hw_timestamp_ns as f64 * 1e-9;
         let expected_y = SPEED_M_S * t;
         assert!(
-            (h.position_m[1] - expected_y).abs() < 1e-6,
+            (h.stamp.position_m[1] - expected_y).abs() < 1e-6,
             "frame {}: y {} vs {expected_y}",
-            h.sequence,
-            h.position_m[1]
+            h.stamp.sequence,
+            h.stamp.position_m[1]
         );
-        assert!(h.position_m[0].abs() < 1e-9 && h.position_m[2].abs() < 1e-9);
-        assert!((h.orientation_xyzw[3] - 1.0).abs() < 1e-9, "no rotation: {:?}", h.orientation_xyzw);
+        assert!(h.stamp.position_m[0].abs() < 1e-9 && h.stamp.position_m[2].abs() < 1e-9);
+        assert!((h.stamp.orientation_xyzw[3] - 1.0).abs() < 1e-9, "no rotation: {:?}", h.stamp.orientation_xyzw);
         let c = f.strongest_beyond(1.0);
         let expected_range = TARGET_Y_M - expected_y;
         assert!(
             (c.range_m - expected_range).abs() <= h.range_step_m as f64,
             "frame {}: target at {:.3} m, expected {expected_range:.3} m",
-            h.sequence,
+            h.stamp.sequence,
             c.range_m
         );
     }
-    let travelled = frames.last().unwrap().header.position_m[1] - frames[0].header.position_m[1];
+    let travelled = frames.last().unwrap().header.stamp.position_m[1] - frames[0].header.stamp.position_m[1];
     assert!(travelled > 0.3, "the sensor moved {travelled:.3} m over the frames");
 }

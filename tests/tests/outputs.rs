@@ -67,10 +67,10 @@ fn matching_frames(prefix: &str, count: usize) -> Vec<(RadioFrame, VoxelGrid)> {
         received_frames.extend(frame);
         received_grids.extend(grid);
         while let Some(g) = received_grids.iter().position(|(gh, _): &VoxelGrid| {
-            received_frames.iter().any(|(fh, _): &RadioFrame| fh.sequence == gh.sequence)
+            received_frames.iter().any(|(fh, _): &RadioFrame| fh.stamp.sequence == gh.stamp.sequence)
         }) {
             let grid = received_grids.remove(g);
-            let f = received_frames.iter().position(|(fh, _)| fh.sequence == grid.0.sequence).unwrap();
+            let f = received_frames.iter().position(|(fh, _)| fh.stamp.sequence == grid.0.stamp.sequence).unwrap();
             pairs.push((received_frames.remove(f), grid));
         }
     }
@@ -101,18 +101,21 @@ fn a_10_dbsm_point_lights_the_voxel_that_contains_it() {
         assert_eq!((h.origin_m, h.voxel_m), ([-3.84, 0.0, -1.92], 0.12));
         // The per-frame fields are the radio frame's.
         assert_eq!(
-            (h.hw_timestamp_ns, h.sys_timestamp_ns, h.flags),
-            (frame.hw_timestamp_ns, frame.sys_timestamp_ns, frame.flags)
+            (h.stamp.hw_timestamp_ns, h.stamp.sys_timestamp_ns, h.stamp.flags),
+            (frame.stamp.hw_timestamp_ns, frame.stamp.sys_timestamp_ns, frame.stamp.flags)
         );
-        assert_eq!(h.flags & (FLAG_SIMULATED | FLAG_POSE_VALID), FLAG_SIMULATED | FLAG_POSE_VALID);
-        assert_eq!((h.position_m, h.orientation_xyzw), (frame.position_m, frame.orientation_xyzw));
+        assert_eq!(h.stamp.flags & (FLAG_SIMULATED | FLAG_POSE_VALID), FLAG_SIMULATED | FLAG_POSE_VALID);
+        assert_eq!(
+            (h.stamp.position_m, h.stamp.orientation_xyzw),
+            (frame.stamp.position_m, frame.stamp.orientation_xyzw)
+        );
 
         // The payload is this very radio frame resampled.
         let mut expected = vec![MaybeUninit::<f32>::uninit(); resampler.voxels()];
         resampler.resample(cells, &mut expected);
         // SAFETY: `resample` writes every voxel.
         let expected: Vec<f32> = expected.into_iter().map(|v| unsafe { v.assume_init() }).collect();
-        assert!(expected == *voxels, "frame {}: voxels differ from the resampled radio frame", h.sequence);
+        assert!(expected == *voxels, "frame {}: voxels differ from the resampled radio frame", h.stamp.sequence);
 
         // Beyond the Tx->Rx leakage (1 m), the strongest voxel is the target's (+-1 voxel).
         let (best, peak) = voxels
@@ -128,7 +131,7 @@ fn a_10_dbsm_point_lights_the_voxel_that_contains_it() {
         assert_eq!(want, (40, 25, 20));
         let got = h.voxel(best);
         let off = [got.0 as i64 - 40, got.1 as i64 - 25, got.2 as i64 - 20];
-        assert!(off.iter().all(|d| d.abs() <= 1), "frame {}: strongest voxel {got:?}, want {want:?}", h.sequence);
+        assert!(off.iter().all(|d| d.abs() <= 1), "frame {}: strongest voxel {got:?}, want {want:?}", h.stamp.sequence);
         assert!(
             *peak > 30.0 * frame.noise_floor,
             "{:.1} dB above the noise floor",
@@ -177,13 +180,13 @@ fn two_points_at_4m_are_exactly_two_detections_at_their_positions() {
         start_sim_daemon(config.clone(), point_scene(&[(targets[0], 0.0), (targets[1], 0.0)]), RunLimits::default());
     for (h, points) in receive_points(&config.publish.service_prefix, 4) {
         assert_eq!((h.magic, h.version), (POINTS_MAGIC, POINTS_VERSION));
-        assert_eq!(h.flags & (FLAG_SIMULATED | FLAG_POSE_VALID), FLAG_SIMULATED | FLAG_POSE_VALID);
+        assert_eq!(h.stamp.flags & (FLAG_SIMULATED | FLAG_POSE_VALID), FLAG_SIMULATED | FLAG_POSE_VALID);
         assert_eq!((h.threshold_db, h.min_range_m), (18.0, 1.0));
         assert_eq!(
             (h.number_of_elements as usize, h.detections),
             (points.len(), 2),
             "frame {}: {points:?}",
-            h.sequence
+            h.stamp.sequence
         );
         for target in targets {
             let nearest = points
@@ -194,11 +197,14 @@ fn two_points_at_4m_are_exactly_two_detections_at_their_positions() {
                 })
                 .min_by(|a, b| a.0.total_cmp(&b.0))
                 .unwrap();
-            eprintln!("frame {}: target {target:.3?} detected {:.3} m off: {:?}", h.sequence, nearest.0, nearest.1);
+            eprintln!(
+                "frame {}: target {target:.3?} detected {:.3} m off: {:?}",
+                h.stamp.sequence, nearest.0, nearest.1
+            );
             assert!(
                 nearest.0 < 0.15,
                 "frame {}: nearest point {:.3} m from {target:?}: {points:?}",
-                h.sequence,
+                h.stamp.sequence,
                 nearest.0
             );
             let p = nearest.1;
@@ -218,7 +224,7 @@ fn an_empty_scene_has_no_points_beyond_the_leakage_zone() {
     // No point in 20 frames (the detector's measured false-alarm rate on noise is far lower:
     // proto/MESSAGES.md).
     for (h, points) in receive_points(&config.publish.service_prefix, EMPTY_SCENE_FRAMES) {
-        assert_eq!((h.number_of_elements, h.detections), (0, 0), "frame {}: {points:?}", h.sequence);
+        assert_eq!((h.number_of_elements, h.detections), (0, 0), "frame {}: {points:?}", h.stamp.sequence);
         assert!(points.is_empty());
     }
     drop(sim);
@@ -227,8 +233,8 @@ fn an_empty_scene_has_no_points_beyond_the_leakage_zone() {
     config.outputs.points.min_range_m = 0.0;
     let sim = start_sim_daemon(config.clone(), point_scene(&[]), RunLimits::default());
     for (h, points) in receive_points(&config.publish.service_prefix, 3) {
-        assert!(h.detections >= 1, "frame {}: no leakage detection", h.sequence);
-        assert!(points.iter().all(|p| p.range_m < 1.0), "frame {}: {points:?}", h.sequence);
+        assert!(h.detections >= 1, "frame {}: no leakage detection", h.stamp.sequence);
+        assert!(points.iter().all(|p| p.range_m < 1.0), "frame {}: {points:?}", h.stamp.sequence);
     }
     drop(sim);
 }
@@ -578,7 +584,7 @@ fn the_default_room_has_at_most_0_2_false_points_per_frame() {
             if !truth {
                 eprintln!(
                     "frame {}: false point at {:.2} m, azimuth {:.1}, elevation {:.1} deg, flags {}, intensity {:.0}",
-                    h.sequence, p.range_m, p.azimuth_deg, p.elevation_deg, p.flags, p.intensity
+                    h.stamp.sequence, p.range_m, p.azimuth_deg, p.elevation_deg, p.flags, p.intensity
                 );
             }
         }

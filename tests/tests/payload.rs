@@ -157,7 +157,13 @@ fn a_hundred_megabytes_reach_the_peer_identical_and_in_order_while_sensing_keeps
             while watching.load(Ordering::Relaxed) {
                 for f in subscriber.receive_available() {
                     let c = f.strongest_beyond(1.0);
-                    frames.push((f.header.sequence, Instant::now(), c.range_m, c.azimuth_deg, f.header.range_step_m));
+                    frames.push((
+                        f.header.stamp.sequence,
+                        Instant::now(),
+                        c.range_m,
+                        c.azimuth_deg,
+                        f.header.range_step_m,
+                    ));
                 }
                 std::thread::sleep(Duration::from_millis(5));
             }
@@ -329,18 +335,18 @@ fn payload_in_the_sensing_symbols_reaches_a_near_peer_and_the_radar_still_sees_i
     assert!(tx.sensing_frames_not_aired >= 1, "the Tx DMA fault's frame was sent again: {tx:?}");
     assert_eq!(tx.dma_faults, 1, "{tx:?}");
     assert_eq!((peer.sequence_gaps, peer.out_of_order), (0, 0), "{peer:?}");
-    let with_payload: Vec<_> = received.iter().filter(|f| f.header.flags & FLAG_PAYLOAD != 0).collect();
+    let with_payload: Vec<_> = received.iter().filter(|f| f.header.stamp.flags & FLAG_PAYLOAD != 0).collect();
     assert!(with_payload.len() >= 5, "{} of {} frames carried payload", with_payload.len(), received.len());
     for f in with_payload {
         let c = f.strongest_beyond(1.0);
         assert!(
             (c.range_m - 4.0).abs() <= f.header.range_step_m as f64,
             "frame {}: {:.3} m",
-            f.header.sequence,
+            f.header.stamp.sequence,
             c.range_m
         );
-        assert!((c.azimuth_deg + 15.0).abs() <= 2.0, "frame {}: {:.1} deg", f.header.sequence, c.azimuth_deg);
-        assert!((c.elevation_deg - 5.0).abs() <= 3.0, "frame {}: {:.1} deg", f.header.sequence, c.elevation_deg);
+        assert!((c.azimuth_deg + 15.0).abs() <= 2.0, "frame {}: {:.1} deg", f.header.stamp.sequence, c.azimuth_deg);
+        assert!((c.elevation_deg - 5.0).abs() <= 3.0, "frame {}: {:.1} deg", f.header.stamp.sequence, c.elevation_deg);
     }
 }
 

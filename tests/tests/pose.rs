@@ -71,7 +71,7 @@ fn frames_carry_the_pose_interpolated_at_their_hardware_timestamp() {
         DaemonProcess::start(scratch.path(), "rascened.log", &config, &prefix, &["--sim", "--scene", scene]);
     wait_for_radio_frame_service(&prefix, STARTUP_TIMEOUT, &mut daemon);
     let frames = FrameSubscriber::open(&prefix);
-    let t0 = frames.receive(1, RECEIVE_TIMEOUT)[0].header.hw_timestamp_ns;
+    let t0 = frames.receive(1, RECEIVE_TIMEOUT)[0].header.stamp.hw_timestamp_ns;
 
     // The tracker's poses, on the board clock; every other quaternion negated (the same
     // rotation: the interpolation must take the shorter arc).
@@ -104,7 +104,7 @@ fn frames_carry_the_pose_interpolated_at_their_hardware_timestamp() {
     let mut received = Vec::new();
     while received.last().is_none_or(|&(tau, _, _)| tau < 2500 * MS) {
         let f = frames.receive(1, RECEIVE_TIMEOUT).remove(0).header;
-        received.push((f.hw_timestamp_ns - t0, f.flags, (f.position_m, f.orientation_xyzw)));
+        received.push((f.stamp.hw_timestamp_ns - t0, f.stamp.flags, (f.stamp.position_m, f.stamp.orientation_xyzw)));
     }
     daemon.signal("TERM");
     let exit = daemon.wait_exit(Duration::from_secs(20));

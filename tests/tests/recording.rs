@@ -41,7 +41,7 @@ fn recorded_frames(path: &Path) -> (BTreeMap<u64, ReceivedFrame>, Duration) {
                 let size = std::mem::size_of::<RadioFrameHeader>();
                 let header: RadioFrameHeader = bytemuck::pod_read_unaligned(&message.data[..size]);
                 let cells = message.data[size..].chunks_exact(4).map(bytemuck::pod_read_unaligned).collect();
-                frames.insert(header.sequence, ReceivedFrame { header, cells });
+                frames.insert(header.stamp.sequence, ReceivedFrame { header, cells });
             }
             Ok(ControlFlow::Continue(()))
         })
@@ -128,10 +128,10 @@ fn assert_raw_frames_are_self_contained(path: &Path) -> usize {
     for data in &raw_frames {
         let header_size = std::mem::size_of::<RawFrameHeader>();
         let header: RawFrameHeader = bytemuck::pod_read_unaligned(&data[..header_size]);
-        assert_eq!(header.sent_symbols, header.symbols, "frame {}: X of every symbol", header.sequence);
+        assert_eq!(header.sent_symbols, header.symbols, "frame {}: X of every symbol", header.stamp.sequence);
         assert_eq!(data.len() - header_size, header.number_of_elements as usize);
         let x_bytes = &data[header_size + header.rx_bytes as usize..];
-        assert_eq!(x_bytes.len(), 8 * fill_x.len(), "frame {}", header.sequence);
+        assert_eq!(x_bytes.len(), 8 * fill_x.len(), "frame {}", header.stamp.sequence);
         let differing = x_bytes
             .chunks_exact(8)
             .zip(fill_x)
@@ -141,7 +141,7 @@ fn assert_raw_frames_are_self_contained(path: &Path) -> usize {
                 (re.to_bits(), im.to_bits()) != (x.re.to_bits(), x.im.to_bits())
             })
             .count();
-        assert_eq!(differing, 0, "frame {}: recorded X values other than the pipeline's", header.sequence);
+        assert_eq!(differing, 0, "frame {}: recorded X values other than the pipeline's", header.stamp.sequence);
     }
     raw_frames.len()
 }
@@ -152,14 +152,14 @@ fn assert_raw_frames_are_self_contained(path: &Path) -> usize {
 fn assert_bit_exact(what: &str, received: &[ReceivedFrame], recorded: &BTreeMap<u64, ReceivedFrame>, at_least: u64) {
     assert!(received.len() as u64 >= at_least, "{what}: {} of {FRAMES} frames received", received.len());
     for frame in received {
-        let expected = &recorded[&frame.header.sequence];
-        assert_eq!(frame.header, expected.header, "{what}: frame {} header", frame.header.sequence);
+        let expected = &recorded[&frame.header.stamp.sequence];
+        assert_eq!(frame.header, expected.header, "{what}: frame {} header", frame.header.stamp.sequence);
         let differing = frame.cells.iter().zip(&expected.cells).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
         assert_eq!(
             (frame.cells.len(), differing),
             (expected.cells.len(), 0),
             "{what}: frame {} cells",
-            frame.header.sequence
+            frame.header.stamp.sequence
         );
     }
 }
@@ -219,13 +219,13 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     // The target at 3.0 m, +20 degrees azimuth is in its place in every recorded frame.
     let (recorded, span) = recorded_frames(&path);
     for frame in recorded.values() {
-        assert_ne!(frame.header.flags & FLAG_SIMULATED, 0);
+        assert_ne!(frame.header.stamp.flags & FLAG_SIMULATED, 0);
         let strongest = frame.strongest_beyond(1.0);
         assert!(
             (strongest.range_m - 3.0).abs() <= frame.header.range_step_m as f64
                 && (strongest.azimuth_deg - 20.0).abs() <= frame.header.azimuth_step_deg as f64,
             "frame {}: strongest cell {strongest:?}",
-            frame.header.sequence
+            frame.header.stamp.sequence
         );
     }
 

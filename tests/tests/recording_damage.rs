@@ -91,7 +91,7 @@ fn a_recorder_killed_with_sigkill_loses_at_most_about_a_second_and_recover_makes
         assert!(Instant::now() < deadline, "only {seen} frames in 120 s");
         for frame in frames.receive_available() {
             seen += 1;
-            last_published = Some(frame.header.sequence);
+            last_published = Some(frame.header.stamp.sequence);
         }
         std::thread::sleep(Duration::from_millis(5));
     }

@@ -22,8 +22,8 @@ fn point_at_3m_appears_in_its_cell_with_correct_headers() {
     for (i, f) in frames.iter().enumerate() {
         let h = &f.header;
         assert_eq!((h.magic, h.version), (MAGIC, VERSION));
-        assert_eq!(h.flags & (FLAG_SIMULATED | FLAG_POSE_VALID), FLAG_SIMULATED | FLAG_POSE_VALID);
-        assert_eq!(h.flags & FLAG_ADC_CLIPPED, 0, "the default scene does not clip");
+        assert_eq!(h.stamp.flags & (FLAG_SIMULATED | FLAG_POSE_VALID), FLAG_SIMULATED | FLAG_POSE_VALID);
+        assert_eq!(h.stamp.flags & FLAG_ADC_CLIPPED, 0, "the default scene does not clip");
         assert_eq!(h.dims, [82, 61, 121]);
         assert_eq!(h.number_of_elements as usize, f.cells.len());
         assert_eq!(f.cells.len(), 82 * 61 * 121);
@@ -33,14 +33,23 @@ fn point_at_3m_appears_in_its_cell_with_correct_headers() {
         assert!(h.peak >= *f.cells.iter().max_by(|a, b| a.total_cmp(b)).unwrap());
         if i > 0 {
             let prev = &frames[i - 1].header;
-            assert!(h.sequence > prev.sequence);
-            let frames_apart = h.sequence - prev.sequence;
-            assert_eq!(h.hw_timestamp_ns - prev.hw_timestamp_ns, frames_apart * period_ns, "board clock spacing");
+            assert!(h.stamp.sequence > prev.stamp.sequence);
+            let frames_apart = h.stamp.sequence - prev.stamp.sequence;
+            assert_eq!(
+                h.stamp.hw_timestamp_ns - prev.stamp.hw_timestamp_ns,
+                frames_apart * period_ns,
+                "board clock spacing"
+            );
         }
         let c = f.strongest_beyond(1.0);
-        assert!((c.range_m - 3.0).abs() <= h.range_step_m as f64, "frame {}: range {:.3} m", h.sequence, c.range_m);
-        assert!((c.azimuth_deg - 20.0).abs() <= 2.0, "frame {}: azimuth {}", h.sequence, c.azimuth_deg);
-        assert!((c.elevation_deg - 10.0).abs() <= 3.0, "frame {}: elevation {}", h.sequence, c.elevation_deg);
+        assert!(
+            (c.range_m - 3.0).abs() <= h.range_step_m as f64,
+            "frame {}: range {:.3} m",
+            h.stamp.sequence,
+            c.range_m
+        );
+        assert!((c.azimuth_deg - 20.0).abs() <= 2.0, "frame {}: azimuth {}", h.stamp.sequence, c.azimuth_deg);
+        assert!((c.elevation_deg - 10.0).abs() <= 3.0, "frame {}: elevation {}", h.stamp.sequence, c.elevation_deg);
     }
     drop(sim.daemon);
     assert!(!sim.board.rf_on(), "RF is off once the daemon stops");
@@ -116,7 +125,11 @@ fn a_stalled_subscriber_does_not_hold_the_daemon_back() {
     assert_eq!(sim.daemon.stats().snapshot().publish_errors, 0);
     // The stalled subscriber holds only its newest frames (safe overflow), not 30.
     let held = stalled.receive(1, Duration::from_secs(1));
-    assert!(held[0].header.sequence >= 20, "oldest frames were overwritten, got sequence {}", held[0].header.sequence);
+    assert!(
+        held[0].header.stamp.sequence >= 20,
+        "oldest frames were overwritten, got sequence {}",
+        held[0].header.stamp.sequence
+    );
     drop(sim);
 }
 
@@ -130,10 +143,10 @@ fn real_time_pacing_follows_the_board_frame_trigger() {
     let started = Instant::now();
     let rest = subscriber.receive(10, RECEIVE_TIMEOUT);
     let elapsed = started.elapsed().as_secs_f64();
-    let frames = (rest[9].header.sequence - first[0].header.sequence) as f64;
+    let frames = (rest[9].header.stamp.sequence - first[0].header.stamp.sequence) as f64;
     // Wall-clock pacing is only loosely checked (this is a shared CI machine); the board clock exactly.
     assert!((elapsed / frames - 0.1).abs() < 0.03, "{elapsed:.3} s for {frames} frames");
-    let spacing = rest[9].header.hw_timestamp_ns - first[0].header.hw_timestamp_ns;
+    let spacing = rest[9].header.stamp.hw_timestamp_ns - first[0].header.stamp.hw_timestamp_ns;
     assert_eq!(spacing, frames as u64 * 100_000_000);
     drop(sim);
 }
@@ -162,7 +175,12 @@ fn adc_clipping_sets_header_bit_2() {
     let sim = start_sim_daemon(config.clone(), point_scene(&[(at(3.0, 0.0, 0.0), 0.0)]), RunLimits::default());
     let frames = FrameSubscriber::open(&config.publish.service_prefix).receive(3, RECEIVE_TIMEOUT);
     for f in &frames {
-        assert_ne!(f.header.flags & FLAG_ADC_CLIPPED, 0, "frame {} clipped but is not flagged", f.header.sequence);
+        assert_ne!(
+            f.header.stamp.flags & FLAG_ADC_CLIPPED,
+            0,
+            "frame {} clipped but is not flagged",
+            f.header.stamp.sequence
+        );
     }
     assert!(sim.daemon.stats().snapshot().driver.clipped_frames >= 3);
 }
@@ -189,7 +207,11 @@ fn the_noise_floor_is_the_noise_and_not_the_leakage() {
         let error_db = 10.0 * (estimate / noise_power).log10();
         // One frame's field has some 45 degrees of freedom per range ring (the virtual
         // elements): its estimates scatter by about 0.15 dB.
-        assert!(error_db.abs() <= 0.6, "frame {}: noise floor {error_db:+.2} dB from the noise", f.header.sequence);
+        assert!(
+            error_db.abs() <= 0.6,
+            "frame {}: noise floor {error_db:+.2} dB from the noise",
+            f.header.stamp.sequence
+        );
         (estimated, true_noise) = (estimated + estimate, true_noise + noise_power);
         let mut all = f.cells.clone();
         let mid = all.len() / 2;

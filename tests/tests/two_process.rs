@@ -56,17 +56,26 @@ fn the_daemon_on_a_separate_board_process_sees_the_point_where_the_scene_put_it(
 
     for (i, f) in frames.iter().enumerate() {
         let h = &f.header;
-        assert_eq!(h.flags & FLAG_SIMULATED, 0, "the daemon runs on \"hardware\": frame {}", h.sequence);
+        assert_eq!(h.stamp.flags & FLAG_SIMULATED, 0, "the daemon runs on \"hardware\": frame {}", h.stamp.sequence);
         let c = f.strongest_beyond(1.0);
-        assert!((c.range_m - 3.0).abs() <= h.range_step_m as f64, "frame {}: range {:.3} m", h.sequence, c.range_m);
-        assert!((c.azimuth_deg - 20.0).abs() <= 2.0, "frame {}: azimuth {}", h.sequence, c.azimuth_deg);
-        assert!((c.elevation_deg - 10.0).abs() <= 3.0, "frame {}: elevation {}", h.sequence, c.elevation_deg);
+        assert!(
+            (c.range_m - 3.0).abs() <= h.range_step_m as f64,
+            "frame {}: range {:.3} m",
+            h.stamp.sequence,
+            c.range_m
+        );
+        assert!((c.azimuth_deg - 20.0).abs() <= 2.0, "frame {}: azimuth {}", h.stamp.sequence, c.azimuth_deg);
+        assert!((c.elevation_deg - 10.0).abs() <= 3.0, "frame {}: elevation {}", h.stamp.sequence, c.elevation_deg);
         if i > 0 {
             // The board's counter and clock, read through the register socket (LO latches HI).
             let prev = &frames[i - 1].header;
-            assert!(h.sequence > prev.sequence);
-            let frames_apart = h.sequence - prev.sequence;
-            assert_eq!(h.hw_timestamp_ns - prev.hw_timestamp_ns, frames_apart * FRAME_PERIOD_NS, "board clock spacing");
+            assert!(h.stamp.sequence > prev.stamp.sequence);
+            let frames_apart = h.stamp.sequence - prev.stamp.sequence;
+            assert_eq!(
+                h.stamp.hw_timestamp_ns - prev.stamp.hw_timestamp_ns,
+                frames_apart * FRAME_PERIOD_NS,
+                "board clock spacing"
+            );
         }
     }
 
@@ -170,7 +179,7 @@ fn a_fault_injected_into_the_board_process_costs_the_daemon_exactly_one_frame() 
     assert!(daemon.log().contains("DMASlvErr"), "the daemon names the error:\n{}", daemon.log());
     for f in frames.iter().chain(&subscriber.receive(3, RECEIVE_TIMEOUT)) {
         let c = f.strongest_beyond(1.0);
-        assert!((c.range_m - 3.0).abs() <= f.header.range_step_m as f64, "frame {}: {c:?}", f.header.sequence);
+        assert!((c.range_m - 3.0).abs() <= f.header.range_step_m as f64, "frame {}: {c:?}", f.header.stamp.sequence);
     }
     drop(daemon);
     let _ = board.terminate(Duration::from_secs(10));

@@ -86,7 +86,7 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
             std::thread::sleep(Duration::from_millis(1));
         }
         if let Some(g) = grid {
-            recent_grids.push_back((g.user_header().sequence, g.payload().to_vec()));
+            recent_grids.push_back((g.user_header().stamp.sequence, g.payload().to_vec()));
             if recent_grids.len() > 64 {
                 recent_grids.pop_front();
             }
@@ -98,15 +98,15 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
         }
         // A window's frames are the voxel grids of its keyframes, byte for byte.
         for (h, data) in received.iter_mut().filter(|(_, data)| !data.is_empty()) {
-            assert_eq!(data.len(), h.number_of_elements as usize, "window {}: payload length", h.sequence);
+            assert_eq!(data.len(), h.number_of_elements as usize, "window {}: payload length", h.stamp.sequence);
             for (s, slot) in h.used_slots().iter().enumerate() {
                 let frame = &data[s * VOXELS..][..VOXELS];
-                if let Some((_, grid)) = recent_grids.iter().find(|(seq, _)| *seq == slot.sequence) {
+                if let Some((_, grid)) = recent_grids.iter().find(|(seq, _)| *seq == slot.stamp.sequence) {
                     assert!(
                         grid.as_slice() == frame,
                         "window {}: slot {s} differs from voxel grid {}",
-                        h.sequence,
-                        slot.sequence
+                        h.stamp.sequence,
+                        slot.stamp.sequence
                     );
                     slots_compared += 1;
                 }
@@ -136,36 +136,40 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
         let slots = h.used_slots();
         let reference = slots.last().unwrap();
         assert_eq!(
-            (h.sequence, h.hw_timestamp_ns, h.position_m),
-            (reference.sequence, reference.hw_timestamp_ns, reference.position_m)
+            (h.stamp.sequence, h.stamp.hw_timestamp_ns, h.stamp.position_m),
+            (reference.stamp.sequence, reference.stamp.hw_timestamp_ns, reference.stamp.position_m)
         );
         for (i, slot) in slots.iter().enumerate() {
             if i > 0 {
                 // One keyframe per period on the board clock: every fifth frame, exactly, unless
                 // the daemon lost frames (then a keyframe may move by the frames lost).
-                let spacing_ns = slot.hw_timestamp_ns - slots[i - 1].hw_timestamp_ns;
-                let frames_apart = slot.sequence - slots[i - 1].sequence;
+                let spacing_ns = slot.stamp.hw_timestamp_ns - slots[i - 1].stamp.hw_timestamp_ns;
+                let frames_apart = slot.stamp.sequence - slots[i - 1].stamp.sequence;
                 assert_eq!(
                     spacing_ns,
                     frames_apart * FRAME_PERIOD_MS * MS,
                     "window {}: counter and clock agree",
-                    h.sequence
+                    h.stamp.sequence
                 );
                 let allowed_ns = lost * FRAME_PERIOD_MS * MS;
                 assert!(
                     spacing_ns.abs_diff(PERIOD_MS * MS) <= allowed_ns,
                     "window {}: keyframes {} ms apart, {lost} frames lost",
-                    h.sequence,
+                    h.stamp.sequence,
                     spacing_ns / MS
                 );
             }
-            assert_ne!(slot.flags & FLAG_POSE_VALID, 0);
+            assert_ne!(slot.stamp.flags & FLAG_POSE_VALID, 0);
             assert_eq!(slot.relative_valid, 1);
             // G_i: the simulator's pose at the keyframe's time.
-            let t = slot.hw_timestamp_ns as f64 * 1e-9;
-            assert!((0..3).all(|k| (slot.position_m[k] - VELOCITY_M_S[k] * t).abs() < 1e-9), "{:?}", slot.position_m);
+            let t = slot.stamp.hw_timestamp_ns as f64 * 1e-9;
+            assert!(
+                (0..3).all(|k| (slot.stamp.position_m[k] - VELOCITY_M_S[k] * t).abs() < 1e-9),
+                "{:?}",
+                slot.stamp.position_m
+            );
             // T_r<-i: the displacement from the reference to keyframe i, in the reference's frame.
-            let dt = (slot.hw_timestamp_ns as f64 - h.hw_timestamp_ns as f64) * 1e-9;
+            let dt = (slot.stamp.hw_timestamp_ns as f64 - h.stamp.hw_timestamp_ns as f64) * 1e-9;
             let expected = in_sensor_frame(VELOCITY_M_S.map(|v| v * dt));
             for (k, (got, want)) in slot.relative_position_m.iter().zip(expected).enumerate() {
                 worst_relative_m = worst_relative_m.max((got - want).abs());
@@ -182,7 +186,7 @@ fn windows_hold_the_last_keyframes_with_their_relative_poses() {
     // The oldest slot of a full window: 1 s back at 0.447 m/s (more when frames were lost).
     let (h, _) = received.iter().rfind(|(h, _)| h.frames as usize == FRAMES).unwrap();
     let oldest = h.slots[0].relative_position_m;
-    let back_s = (h.hw_timestamp_ns - h.slots[0].hw_timestamp_ns) as f64 * 1e-9;
+    let back_s = (h.stamp.hw_timestamp_ns - h.slots[0].stamp.hw_timestamp_ns) as f64 * 1e-9;
     assert!(lost > 0 || back_s == 1.0, "the oldest keyframe {back_s} s back");
     let expected = in_sensor_frame(VELOCITY_M_S.map(|v| -v * back_s));
     assert!((0..3).all(|k| (oldest[k] - expected[k]).abs() < 1e-9), "{oldest:?} vs {expected:?}");

@@ -163,10 +163,14 @@ pub fn info(path: &Path, mode: ReadMode) -> Result<RecordingInfo, RecordingError
         let schema = channel.schema.as_deref().and_then(NativeKind::from_schema_name);
         if schema == Some(NativeKind::RadioFrame) && message.data.len() >= header_bytes {
             let header: RadioFrameHeader = bytemuck::pod_read_unaligned(&message.data[..header_bytes]);
-            let span =
-                radio.get_or_insert(SequenceSpan { first: header.sequence, last: header.sequence, frames: 0, lost: 0 });
-            span.first = span.first.min(header.sequence);
-            span.last = span.last.max(header.sequence);
+            let span = radio.get_or_insert(SequenceSpan {
+                first: header.stamp.sequence,
+                last: header.stamp.sequence,
+                frames: 0,
+                lost: 0,
+            });
+            span.first = span.first.min(header.stamp.sequence);
+            span.last = span.last.max(header.stamp.sequence);
             span.frames += 1;
         }
         if schema == Some(NativeKind::Config) && configuration.is_none() {

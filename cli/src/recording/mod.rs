@@ -344,12 +344,12 @@ fn open_source(
     kind: NativeKind,
 ) -> Result<Option<Box<dyn NativeSource>>, RecordingError> {
     match kind {
-        NativeKind::RadioFrame => subscribe::<f32, RadioFrameHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
-        NativeKind::VoxelGrid => subscribe::<f32, VoxelGridHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
-        NativeKind::Points => subscribe::<Point, PointsHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
-        NativeKind::Cir => subscribe::<f32, CirHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
+        NativeKind::RadioFrame => subscribe::<f32, RadioFrameHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
+        NativeKind::VoxelGrid => subscribe::<f32, VoxelGridHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
+        NativeKind::Points => subscribe::<Point, PointsHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
+        NativeKind::Cir => subscribe::<f32, CirHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Status => subscribe::<u8, DaemonStatus>(node, prefix, kind, |h| h.sys_timestamp_ns),
-        NativeKind::Raw => subscribe::<u8, RawFrameHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
+        NativeKind::Raw => subscribe::<u8, RawFrameHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Calibration => subscribe::<u8, CalibrationHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
         NativeKind::Config => subscribe::<u8, ConfigHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
     }
@@ -592,7 +592,7 @@ impl CellCloud {
             r#type: NumericType::Float32 as i32,
         };
         PointCloud {
-            timestamp: Some(timestamp(header.sys_timestamp_ns)),
+            timestamp: Some(timestamp(header.stamp.sys_timestamp_ns)),
             frame_id: SENSOR_FRAME_ID.to_string(),
             pose: Some(Pose {
                 position: Some(Vector3 { x: 0.0, y: 0.0, z: 0.0 }),
@@ -611,13 +611,13 @@ fn timestamp(unix_ns: u64) -> Timestamp {
 
 /// The sensor's pose in the world of a frame whose pose is valid.
 pub fn sensor_transform(header: &RadioFrameHeader) -> Option<FrameTransform> {
-    if header.flags & FLAG_POSE_VALID == 0 {
+    if header.stamp.flags & FLAG_POSE_VALID == 0 {
         return None;
     }
-    let [x, y, z] = header.position_m;
-    let [qx, qy, qz, qw] = header.orientation_xyzw;
+    let [x, y, z] = header.stamp.position_m;
+    let [qx, qy, qz, qw] = header.stamp.orientation_xyzw;
     Some(FrameTransform {
-        timestamp: Some(timestamp(header.sys_timestamp_ns)),
+        timestamp: Some(timestamp(header.stamp.sys_timestamp_ns)),
         parent_frame_id: WORLD_FRAME_ID.to_string(),
         child_frame_id: SENSOR_FRAME_ID.to_string(),
         translation: Some(Vector3 { x, y, z }),
@@ -722,8 +722,8 @@ pub fn record(options: &RecordOptions, observer: &mut dyn Observer) -> Result<Re
                 }
                 sink.summary.frames += 1;
                 first_and_last = Some(match first_and_last {
-                    None => (header.sequence, header.sequence),
-                    Some((first, _)) => (first, header.sequence),
+                    None => (header.stamp.sequence, header.stamp.sequence),
+                    Some((first, _)) => (first, header.stamp.sequence),
                 });
                 if options.frames.is_some_and(|n| sink.summary.frames >= n) {
                     // The last frame's outputs were published before it: record those waiting.
@@ -1191,7 +1191,7 @@ impl Reprocessor {
         if found != expected {
             return Err(RecordingError::Setup(format!(
                 "raw frame {}: {} Rx bytes, {} symbols, {} valid subcarriers; the configuration's numerology has {}, {}, {}: pass the recording daemon's --config",
-                raw.sequence, found.0, found.1, found.2, expected.0, expected.1, expected.2
+                raw.stamp.sequence, found.0, found.1, found.2, expected.0, expected.1, expected.2
             )));
         }
         if self.choice == CalibrationChoice::Recorded && self.in_effect != Some(raw.calibration_crc32) {
@@ -1200,7 +1200,7 @@ impl Reprocessor {
                 crc => Some(self.recorded.get(&crc).ok_or_else(|| {
                     RecordingError::Setup(format!(
                         "raw frame {} was processed with calibration {crc:#010x}, which the recording does not hold: use --calibration configured or none",
-                        raw.sequence
+                        raw.stamp.sequence
                     ))
                 })?),
             };
@@ -1212,7 +1212,7 @@ impl Reprocessor {
         if message.len() != rx_end + sent_bytes {
             return Err(RecordingError::Setup(format!(
                 "raw frame {}: {} bytes, its header says {}",
-                raw.sequence,
+                raw.stamp.sequence,
                 message.len(),
                 rx_end + sent_bytes
             )));
@@ -1225,16 +1225,12 @@ impl Reprocessor {
             )
         }));
         let mut header = self.template;
-        header.sequence = raw.sequence;
-        header.hw_timestamp_ns = raw.hw_timestamp_ns;
-        header.sys_timestamp_ns = raw.sys_timestamp_ns;
-        header.position_m = raw.position_m;
-        header.orientation_xyzw = raw.orientation_xyzw;
+        header.stamp = raw.stamp;
         let calibrated = match self.choice {
             CalibrationChoice::Recorded => raw.calibration_crc32 != 0,
-            _ => self.template.flags & rascene_proto::radio_frame::FLAG_CALIBRATED != 0,
+            _ => self.template.stamp.flags & rascene_proto::radio_frame::FLAG_CALIBRATED != 0,
         };
-        header.flags = (raw.flags & !rascene_proto::radio_frame::FLAG_CALIBRATED)
+        header.stamp.flags = (raw.stamp.flags & !rascene_proto::radio_frame::FLAG_CALIBRATED)
             | if calibrated { rascene_proto::radio_frame::FLAG_CALIBRATED } else { 0 };
         let measured = rascened::daemon::Measured {
             rx: &message[header_size..rx_end],
@@ -1414,12 +1410,12 @@ pub fn frame_from_recording(
             Some(NativeKind::Points) => {
                 let (header, p) = split_message::<PointsHeader, Point>(&message.data).ok_or_else(bad)?;
                 match &mut picked {
-                    Some(frame) if frame.header.sequence == header.sequence => {
+                    Some(frame) if frame.header.stamp.sequence == header.stamp.sequence => {
                         frame.points = Some(p);
                         return Ok(ControlFlow::Break(()));
                     }
                     _ => {
-                        points.insert(header.sequence, p);
+                        points.insert(header.stamp.sequence, p);
                     }
                 }
             }
@@ -1430,13 +1426,13 @@ pub fn frame_from_recording(
                 let (header, cells) = split_message::<RadioFrameHeader, f32>(&message.data).ok_or_else(bad)?;
                 let chosen = match pick {
                     FramePick::Index(k) => radio_frames == k,
-                    FramePick::Sequence(s) => header.sequence == s,
+                    FramePick::Sequence(s) => header.stamp.sequence == s,
                 };
                 radio_frames += 1;
                 if chosen {
-                    picked = Some(FrameWithPoints { points: points.remove(&header.sequence), header, cells });
+                    picked = Some(FrameWithPoints { points: points.remove(&header.stamp.sequence), header, cells });
                 } else {
-                    points.retain(|&sequence, _| sequence > header.sequence);
+                    points.retain(|&sequence, _| sequence > header.stamp.sequence);
                 }
             }
             _ => {}
@@ -1515,7 +1511,7 @@ pub fn frame_from_service(prefix: &str, timeout: Duration) -> Result<FrameWithPo
         while source.receive_into(&mut message)?.is_some() {
             let (h, p) =
                 split_message::<PointsHeader, Point>(&message).ok_or_else(|| bad(POINTS_SERVICE, message.len()))?;
-            if h.sequence == header.sequence {
+            if h.stamp.sequence == header.stamp.sequence {
                 points = Some(p);
             }
         }

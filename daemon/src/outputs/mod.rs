@@ -340,7 +340,7 @@ impl Outputs {
     ) -> Result<(), PublishError> {
         let Some(raw) = &self.raw else { return Ok(()) };
         let mut header = raw.template;
-        header.stamp_from(frame);
+        header.stamp = frame.stamp;
         header.clipped_samples = clipped_samples;
         let rx = &rx[..header.rx_bytes as usize];
         if let Some(sent) = sent {
@@ -385,7 +385,7 @@ impl Outputs {
         let mut result = Ok(());
         if let (Some(c), Some(cirs)) = (&self.cir, pair_cirs) {
             let mut header = c.template;
-            header.stamp_from(frame);
+            header.stamp = frame.stamp;
             let sent = c.publisher.publish(header, |out, _| {
                 for (pair, value) in out.chunks_exact_mut(2).zip(cirs) {
                     pair[0].write(value.re);
@@ -396,12 +396,12 @@ impl Outputs {
         }
         if let Some(v) = &self.voxel_grid {
             let mut header = v.template;
-            header.stamp_from(frame);
+            header.stamp = frame.stamp;
             result = result.and(v.publisher.publish(header, |voxels, _| v.resampler.resample(cells, voxels)));
         }
         if let Some(p) = &mut self.points {
             let mut header = p.template;
-            header.stamp_from(frame);
+            header.stamp = frame.stamp;
             // A frame that measured no scene has no detections: its point cloud (still one per
             // frame, flags as the radio frame's) is empty.
             let points = if frame.is_measurement() {
@@ -423,7 +423,7 @@ impl Outputs {
         if let Some(w) = &mut self.window {
             // A keyframe must be a measurement of the scene: a frame with RF off (or only partly
             // on) would enter the network's input as an empty room.
-            if frame.is_measurement() && w.window.is_keyframe(frame.hw_timestamp_ns) {
+            if frame.is_measurement() && w.window.is_keyframe(frame.stamp.hw_timestamp_ns) {
                 match &self.voxel_grid {
                     Some(v) if w.window.layout().content == CONTENT_VOXEL_GRID => {
                         w.window.store(frame, |slot| v.resampler.resample(cells, slot))
