@@ -79,7 +79,6 @@ impl CirHeader {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::radio_frame::RadioFrameHeader;
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]

@@ -92,7 +92,6 @@ impl VoxelGridHeader {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::radio_frame::RadioFrameHeader;
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]
