@@ -40,6 +40,7 @@ pub mod scene;
 pub mod serve;
 mod sivers;
 mod synth;
+pub mod world;
 
 pub use board::{Device, Pacing, SimBoard, SimConfig, SimError};
 pub use channel::PairChannels;

@@ -33,7 +33,7 @@ use rascene_proto::error::check_range;
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
-use crate::scene::{check_position, MAX_SCENE_DISTANCE_M};
+use crate::world::{check_position, MAX_SCENE_DISTANCE_M};
 
 /// A rigid sensor pose in the world frame.
 #[derive(Debug, Clone, Copy, PartialEq)]

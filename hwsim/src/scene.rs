@@ -63,9 +63,8 @@ use thiserror::Error;
 
 use crate::materials::Material;
 use crate::motion::{Pose, Trajectory};
+use crate::world::{check_position, MAX_SCENE_DISTANCE_M};
 
-/// Largest distance of any scene coordinate from the world origin, m.
-pub const MAX_SCENE_DISTANCE_M: f64 = 100.0;
 /// Accepted radar cross sections, dBsm.
 pub const RCS_DBSM_RANGE: (f64, f64) = (-80.0, 40.0);
 /// Accepted reflection losses (|Gamma|^2 as a positive loss), dB.
@@ -750,18 +749,6 @@ fn check_direction(key: &str, n: [f64; 3]) -> Result<(), ConfigError> {
     let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
     if !(norm.is_finite() && norm > 1e-9) {
         return Err(ConfigError::out_of_range(key, format!("{n:?}"), "a finite, non-zero vector"));
-    }
-    Ok(())
-}
-
-pub(crate) fn check_position(key: &str, p: [f64; 3]) -> Result<(), ConfigError> {
-    let distance = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-    if !(p.iter().all(|c| c.is_finite()) && distance <= MAX_SCENE_DISTANCE_M) {
-        return Err(ConfigError::out_of_range(
-            key,
-            format!("{p:?}"),
-            format!("finite coordinates within {MAX_SCENE_DISTANCE_M} m of the origin"),
-        ));
     }
     Ok(())
 }
