@@ -200,13 +200,13 @@ fn default_socket(prefix: &str) -> Result<PathBuf, String> {
     if service.exists() && prefix == "rascene" {
         return Ok(service);
     }
-    Ok(user_runtime_dir()?.join(prefix).join("control.sock"))
+    Ok(user_runtime_dir().map_err(|e| e.to_string())?.join(prefix).join("control.sock"))
 }
 
 fn request(socket: &PathBuf, command: &str) -> Result<Reply, String> {
     let mut stream = UnixStream::connect(socket)
         .map_err(|e| format!("cannot connect to {} ({e}): is rascened running? (--socket PATH)", socket.display()))?;
-    check_server(&stream, socket)?;
+    check_server(&stream, socket).map_err(|e| e.to_string())?;
     stream.set_read_timeout(Some(Duration::from_secs(5))).map_err(|e| e.to_string())?;
     writeln!(stream, "{{\"command\": \"{command}\"}}").map_err(|e| format!("{}: {e}", socket.display()))?;
     let mut line = String::new();

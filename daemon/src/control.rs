@@ -381,6 +381,14 @@ impl Drop for ControlServer {
     }
 }
 
+/// The control socket could not be set up.
+#[derive(Debug, thiserror::Error)]
+#[error("control.socket_path = {path:?}: {reason}")]
+pub struct ControlSocketError {
+    pub path: PathBuf,
+    pub reason: local_socket::LocalSocketError,
+}
+
 /// The control socket bound but not yet served: bound before the daemon starts, so that a
 /// socket that cannot be bound (a live daemon on it, a bad directory) stops the start before RF
 /// goes on.
@@ -392,18 +400,25 @@ pub struct BoundControl {
 }
 
 impl BoundControl {
-    pub fn bind(config: &ControlConfig) -> Result<BoundControl, String> {
+    pub fn bind(config: &ControlConfig) -> Result<BoundControl, ControlSocketError> {
+        let socket_error = |reason| ControlSocketError { path: config.socket_path.clone(), reason };
         let (listener, socket_file) =
-            local_socket::bind(&config.socket_path, config.socket_mode, "control.socket_path")
-                .map_err(|e| format!("control.socket_path = {:?}: {e}", config.socket_path))?;
+            local_socket::bind(&config.socket_path, config.socket_mode, "control.socket_path").map_err(socket_error)?;
         let limits = ConnectionLimits { max_connections: config.max_connections, idle_timeout: config.idle_timeout() };
         Ok(BoundControl { listener, socket_file, limits, path: config.socket_path.clone() })
     }
 
     /// Serves `handle`'s daemon on `runtime` until the server is dropped.
-    pub fn serve(self, handle: ControlHandle, runtime: &tokio::runtime::Handle) -> Result<ControlServer, String> {
+    pub fn serve(
+        self,
+        handle: ControlHandle,
+        runtime: &tokio::runtime::Handle,
+    ) -> Result<ControlServer, ControlSocketError> {
         let _entered = runtime.enter();
-        let listener = UnixListener::from_std(self.listener).map_err(|e| format!("control socket: {e}"))?;
+        let listener = UnixListener::from_std(self.listener).map_err(|e| ControlSocketError {
+            path: self.path.clone(),
+            reason: local_socket::LocalSocketError::Socket { what: "cannot register with the I/O runtime", source: e },
+        })?;
         let task = runtime.spawn(accept_loop(listener, handle, self.limits));
         info!(socket = %self.path.display(), "control socket listening");
         Ok(ControlServer { _socket_file: self.socket_file, task })

@@ -221,7 +221,8 @@ fn run(cli: Cli) -> Result<(), String> {
     if cli.sim {
         // /run/rascene is the service's; a user's simulation gets its own runtime directory,
         // one per service prefix (two simulations need two prefixes anyway).
-        let dir = rascened::local_socket::user_runtime_dir()?.join(&config.publish.service_prefix);
+        let dir =
+            rascened::local_socket::user_runtime_dir().map_err(|e| e.to_string())?.join(&config.publish.service_prefix);
         if config.payload.unix_socket_path == rascened::payload::PayloadConfig::default().unix_socket_path {
             config.payload.unix_socket_path = dir.join("payload.sock");
         }
@@ -267,14 +268,14 @@ fn run(cli: Cli) -> Result<(), String> {
         .map_err(|e| format!("cannot start the I/O runtime: {e}"))?;
     // Bound before the daemon starts (and RF goes on), as the payload sockets are.
     let control = match config.control.enabled {
-        true => Some(rascened::control::BoundControl::bind(&config.control)?),
+        true => Some(rascened::control::BoundControl::bind(&config.control).map_err(|e| e.to_string())?),
         false => None,
     };
     let daemon =
         Daemon::start_with_payload(&config, setup, RunLimits { max_frames: cli.frames }, Some(runtime.handle()))
             .map_err(|e| e.to_string())?;
     let control = match control {
-        Some(bound) => Some(bound.serve(daemon.control(), runtime.handle())?),
+        Some(bound) => Some(bound.serve(daemon.control(), runtime.handle()).map_err(|e| e.to_string())?),
         None => None,
     };
     notify_systemd(&[sd_notify::NotifyState::Ready]);

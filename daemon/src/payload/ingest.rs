@@ -46,7 +46,7 @@ pub enum IngestError {
     #[error("configuration: {0}")]
     Config(#[from] ConfigError),
     #[error("payload.unix_socket_path = {path:?}: {reason}")]
-    UnixSocket { path: PathBuf, reason: String },
+    UnixSocket { path: PathBuf, reason: crate::local_socket::LocalSocketError },
     #[error("payload.udp_bind = {addr}: {reason}")]
     Udp { addr: String, reason: String },
 }
@@ -111,7 +111,10 @@ impl Ingest {
         let _entered = runtime.enter();
         let listener = UnixListener::from_std(listener).map_err(|e| IngestError::UnixSocket {
             path: config.unix_socket_path.clone(),
-            reason: format!("cannot register with the I/O runtime: {e}"),
+            reason: crate::local_socket::LocalSocketError::Socket {
+                what: "cannot register with the I/O runtime",
+                source: e,
+            },
         })?;
         ingest.tasks.push(runtime.spawn(accept_loop(listener, shared.clone())));
         if let Some(udp) = udp {
