@@ -516,7 +516,8 @@ fn print_published_status(prefix: &str, status: &DaemonStatus, json: bool) {
     use rascene_proto::status::*;
     let age_s = rascened::stats::unix_time_ns().saturating_sub(status.sys_timestamp_ns) as f64 / 1e9;
     if json {
-        let mut value = serde_json::to_value(PublishedStatus::from(status)).expect("serialises");
+        // Every field under its `DaemonStatus` name (MESSAGES.md); a temperature not read yet is null.
+        let mut value = serde_json::to_value(rascene_proto::layout::FieldValues::of(status)).expect("serialises");
         value["source"] = format!("{prefix}/status").into();
         value["age_s"] = age_s.into();
         println!("{value}");
@@ -574,70 +575,6 @@ fn print_published_status(prefix: &str, status: &DaemonStatus, json: bool) {
         );
     } else {
         println!("payload: off");
-    }
-}
-
-/// The published status as JSON fields (the `DaemonStatus` names).
-#[derive(serde::Serialize)]
-struct PublishedStatus {
-    sequence: u64,
-    sys_timestamp_ns: u64,
-    frames_published: u64,
-    frames_per_s: f64,
-    latency_p50_ms: f64,
-    latency_max_ms: f64,
-    processing_p50_ms: f64,
-    processing_max_ms: f64,
-    dropped_processing_behind: u64,
-    lost_in_sequence: u64,
-    publish_errors: u64,
-    timeouts: u64,
-    dma_errors: u64,
-    core_errors: u64,
-    short_transfers: u64,
-    missed_interrupts: u64,
-    dma_resets: u64,
-    temperature_c: Option<f64>,
-    flags: u64,
-    payload_accepted_packets: u64,
-    payload_accepted_bytes: u64,
-    payload_refused_packets: u64,
-    payload_sent_packets: u64,
-    payload_sent_bytes: u64,
-    payload_resent_packets: u64,
-    payload_comm_dma_faults: u64,
-}
-
-impl From<&DaemonStatus> for PublishedStatus {
-    fn from(s: &DaemonStatus) -> Self {
-        PublishedStatus {
-            sequence: s.sequence,
-            sys_timestamp_ns: s.sys_timestamp_ns,
-            frames_published: s.frames_published,
-            frames_per_s: s.frames_per_s,
-            latency_p50_ms: s.latency_p50_ms,
-            latency_max_ms: s.latency_max_ms,
-            processing_p50_ms: s.processing_p50_ms,
-            processing_max_ms: s.processing_max_ms,
-            dropped_processing_behind: s.dropped_processing_behind,
-            lost_in_sequence: s.lost_in_sequence,
-            publish_errors: s.publish_errors,
-            timeouts: s.timeouts,
-            dma_errors: s.dma_errors,
-            core_errors: s.core_errors,
-            short_transfers: s.short_transfers,
-            missed_interrupts: s.missed_interrupts,
-            dma_resets: s.dma_resets,
-            temperature_c: (!s.temperature_c.is_nan()).then_some(s.temperature_c),
-            flags: s.flags,
-            payload_accepted_packets: s.payload_accepted_packets,
-            payload_accepted_bytes: s.payload_accepted_bytes,
-            payload_refused_packets: s.payload_refused_packets,
-            payload_sent_packets: s.payload_sent_packets,
-            payload_sent_bytes: s.payload_sent_bytes,
-            payload_resent_packets: s.payload_resent_packets,
-            payload_comm_dma_faults: s.payload_comm_dma_faults,
-        }
     }
 }
 

@@ -75,6 +75,74 @@ impl StructLayout {
     }
 }
 
+/// The fields of one value of a described struct, serialised as a map from each field's name to
+/// its value (an array for an array field), read from the value's bytes through its layout: a
+/// JSON view of any message with the documented names and nothing copied field by field. A
+/// floating-point NaN (a figure not measured yet) serialises as none (JSON null).
+pub struct FieldValues<'a> {
+    layout: StructLayout,
+    bytes: &'a [u8],
+}
+
+impl<'a> FieldValues<'a> {
+    pub fn of<T: Described + bytemuck::Pod>(value: &'a T) -> FieldValues<'a> {
+        FieldValues { layout: T::layout(), bytes: bytemuck::bytes_of(value) }
+    }
+}
+
+/// One element of a field, little-endian.
+struct Element<'a>(Scalar, &'a [u8]);
+
+impl Serialize for Element<'_> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let b = self.1;
+        match self.0 {
+            Scalar::U8 => serializer.serialize_u8(b[0]),
+            Scalar::U16 => serializer.serialize_u16(u16::from_le_bytes([b[0], b[1]])),
+            Scalar::U32 => serializer.serialize_u32(u32::from_le_bytes(b.try_into().expect("4 bytes"))),
+            Scalar::U64 => serializer.serialize_u64(u64::from_le_bytes(b.try_into().expect("8 bytes"))),
+            Scalar::I16 => serializer.serialize_i16(i16::from_le_bytes([b[0], b[1]])),
+            Scalar::I32 => serializer.serialize_i32(i32::from_le_bytes(b.try_into().expect("4 bytes"))),
+            Scalar::I64 => serializer.serialize_i64(i64::from_le_bytes(b.try_into().expect("8 bytes"))),
+            Scalar::F32 => match f32::from_le_bytes(b.try_into().expect("4 bytes")) {
+                v if v.is_nan() => serializer.serialize_none(),
+                v => serializer.serialize_f32(v),
+            },
+            Scalar::F64 => match f64::from_le_bytes(b.try_into().expect("8 bytes")) {
+                v if v.is_nan() => serializer.serialize_none(),
+                v => serializer.serialize_f64(v),
+            },
+        }
+    }
+}
+
+impl Serialize for FieldValues<'_> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::{SerializeMap, SerializeSeq};
+        struct Elements<'a>(&'a Field, &'a [u8]);
+        impl Serialize for Elements<'_> {
+            fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+                let size = self.0.scalar.size();
+                let mut seq = serializer.serialize_seq(Some(self.0.count))?;
+                for element in self.1.chunks_exact(size) {
+                    seq.serialize_element(&Element(self.0.scalar, element))?;
+                }
+                seq.end()
+            }
+        }
+        let mut map = serializer.serialize_map(Some(self.layout.fields.len()))?;
+        for field in &self.layout.fields {
+            let size = field.scalar.size();
+            let bytes = &self.bytes[field.offset..field.offset + size * field.count];
+            match field.count {
+                1 => map.serialize_entry(field.name, &Element(field.scalar, bytes))?,
+                _ => map.serialize_entry(field.name, &Elements(field, bytes))?,
+            }
+        }
+        map.end()
+    }
+}
+
 /// A type whose layout is described ([`described_struct!`]).
 pub trait Described {
     fn layout() -> StructLayout;
@@ -208,6 +276,26 @@ mod tests {
         let mut layout = RadioFrameHeader::layout();
         layout.fields.pop();
         assert!(layout.check_tiles().unwrap_err().contains("fields end at 140, the struct has 144 bytes"));
+    }
+
+    #[test]
+    fn field_values_are_read_through_the_layout_under_the_documented_names() {
+        let header = RadioFrameHeader {
+            stamp: FrameStamp { sequence: 7, position_m: [1.0, -2.5, 0.25], ..FrameStamp::default() },
+            dims: [82, 61, 121],
+            noise_floor: f32::NAN,
+            peak: 3.5,
+            ..RadioFrameHeader::default()
+        };
+        let json = serde_json::to_value(FieldValues::of(&header)).unwrap();
+        assert_eq!(json["magic"], crate::radio_frame::MAGIC);
+        assert_eq!(json["sequence"], 7);
+        assert_eq!(json["position_m"], serde_json::json!([1.0, -2.5, 0.25]));
+        assert_eq!(json["orientation_xyzw"], serde_json::json!([0.0, 0.0, 0.0, 1.0]));
+        assert_eq!(json["dims"], serde_json::json!([82, 61, 121]));
+        assert_eq!(json["peak"], 3.5);
+        assert!(json["noise_floor"].is_null(), "NaN, not measured: {}", json["noise_floor"]);
+        assert_eq!(json.as_object().unwrap().len(), RadioFrameHeader::layout().fields.len());
     }
 
     #[test]
