@@ -398,20 +398,8 @@ impl Drop for Daemon {
 
 /// The header fields every radio frame of `pipeline` shares.
 pub fn header_template(pipeline: &Pipeline, simulated: bool, calibrated: bool) -> RadioFrameHeader {
-    let g = pipeline.grid();
     let flags = if simulated { FLAG_SIMULATED } else { 0 } | if calibrated { FLAG_CALIBRATED } else { 0 };
-    RadioFrameHeader {
-        stamp: FrameStamp { flags, ..FrameStamp::default() },
-        dims: [g.n_range as u32, g.n_elevation as u32, g.n_azimuth as u32],
-        number_of_elements: g.cells() as u32,
-        range_start_m: g.range_start_m() as f32,
-        range_step_m: g.range_step_m as f32,
-        azimuth_start_deg: g.azimuth_start_deg as f32,
-        azimuth_step_deg: g.azimuth_step_deg as f32,
-        elevation_start_deg: g.elevation_start_deg as f32,
-        elevation_step_deg: g.elevation_step_deg as f32,
-        ..RadioFrameHeader::default()
-    }
+    RadioFrameHeader { stamp: FrameStamp { flags, ..FrameStamp::default() }, ..pipeline.grid().radio_frame_header() }
 }
 
 /// The acquisition thread: it owns the board, arms the Rx buffers, hands completed frames to

@@ -208,6 +208,22 @@ impl Grid {
         self.n_range * self.angles()
     }
 
+    /// The header fields of a radio frame on this grid (the rest default): the inverse of
+    /// [`Grid::from_radio_frame_header`].
+    pub fn radio_frame_header(&self) -> RadioFrameHeader {
+        RadioFrameHeader {
+            dims: [self.n_range as u32, self.n_elevation as u32, self.n_azimuth as u32],
+            number_of_elements: self.cells() as u32,
+            range_start_m: self.range_start_m() as f32,
+            range_step_m: self.range_step_m as f32,
+            azimuth_start_deg: self.azimuth_start_deg as f32,
+            azimuth_step_deg: self.azimuth_step_deg as f32,
+            elevation_start_deg: self.elevation_start_deg as f32,
+            elevation_step_deg: self.elevation_step_deg as f32,
+            ..RadioFrameHeader::default()
+        }
+    }
+
     /// One line for a log: "82 ranges 0.12-9.88 m x 61 elevations x 121 azimuths".
     pub fn summary(&self) -> String {
         format!(
@@ -276,18 +292,8 @@ mod tests {
             range_zero_padding: 2,
         };
         let g = config.resolve(&n).unwrap();
-        // The header as the daemon fills it (`daemon.rs`, header_template): f32 fields.
-        let header = RadioFrameHeader {
-            dims: [g.n_range as u32, g.n_elevation as u32, g.n_azimuth as u32],
-            number_of_elements: g.cells() as u32,
-            range_start_m: g.range_start_m() as f32,
-            range_step_m: g.range_step_m as f32,
-            azimuth_start_deg: g.azimuth_start_deg as f32,
-            azimuth_step_deg: g.azimuth_step_deg as f32,
-            elevation_start_deg: g.elevation_start_deg as f32,
-            elevation_step_deg: g.elevation_step_deg as f32,
-            ..RadioFrameHeader::default()
-        };
+        // The header as the daemon fills it: f32 fields.
+        let header = g.radio_frame_header();
         let back = Grid::from_radio_frame_header(&header).unwrap();
         assert_eq!((back.first_bin, back.n_range, back.n_elevation, back.n_azimuth), (17, 82, 16, 61));
         assert_eq!((back.first_bin, back.n_range), (g.first_bin, g.n_range));
