@@ -539,6 +539,28 @@ mod tests {
         assert_eq!(background.spectrum.len(), leakage.len());
     }
 
+    /// The limit `proto/CALIBRATION.md` documents: a reflector elsewhere than declared passes
+    /// every check, its two-way path error taken into the delay (and into the pair phases).
+    #[test]
+    fn a_reflector_declared_at_the_wrong_position_is_not_caught() {
+        let numerology = OfdmNumerology::default();
+        let geometry = geometry(&numerology);
+        let (actual_m, declared_m) = ([1.0, 1.0, 0.5], [0.0, 2.0, 0.0]);
+        let gains = pair_gains(&mut Gaussian(3));
+        let reflector = reflector_spectra(&numerology, actual_m, 4e-9, &gains);
+        let spectra = captured(&numerology, &reflector, 2000.0, 4);
+        let measured = measure_reflector(&spectra, None, &numerology, &geometry, declared_m)
+            .expect("no check sees the position error");
+        let norm = |p: [f64; 3]| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        let absorbed_s = 4e-9 - 2.0 * (norm(declared_m) - norm(actual_m)) / SPEED_OF_LIGHT_M_S;
+        assert!(
+            (measured.fit.tx_rx_delay_s - absorbed_s).abs() < 0.1e-9,
+            "delay {} s, expected {absorbed_s} s",
+            measured.fit.tx_rx_delay_s
+        );
+        assert!(measured.fit.residual_db < MAX_FIT_RESIDUAL_DB, "{} dB", measured.fit.residual_db);
+    }
+
     #[test]
     fn a_reflector_measurement_is_refused_naming_the_problem() {
         let numerology = OfdmNumerology::default();
