@@ -244,18 +244,20 @@ impl Daemon {
         }
         let grid_summary = pipeline.grid().summary();
         let (processing, service) = Processing {
-            template: header_template(&pipeline, simulated, calibration.is_some()),
-            pipeline,
+            frames: FrameInputs {
+                template: header_template(&pipeline, simulated, calibration.is_some()),
+                pipeline,
+                jobs: job_rx,
+                free: free_tx,
+                bursts_back: lane.returns,
+                reloads,
+                stats: stats.clone(),
+                max_frames: limits.max_frames,
+            },
             output_tables,
             pose_plan,
             publishing: Publishing::new(&config.publish.service_prefix, &config.publish.qos, stats.clone()),
-            jobs: job_rx,
-            free: free_tx,
-            bursts_back: lane.returns,
-            reloads,
-            stats: stats.clone(),
             stop: stop.clone(),
-            max_frames: limits.max_frames,
         }
         .spawn()?;
 
@@ -666,18 +668,23 @@ pub fn process_and_publish(
 /// ports stay on the thread that made them), turns each frame the acquisition hands over into
 /// a radio frame and its outputs, and gives the buffer back.
 struct Processing {
-    pipeline: Pipeline,
+    frames: FrameInputs,
     output_tables: OutputTables,
-    /// The header fields every radio frame shares ([`header_template`]).
-    template: RadioFrameHeader,
     pose_plan: PosePlan,
     publishing: Publishing,
+    stop: Arc<AtomicBool>,
+}
+
+/// What the processing thread works on besides its ports: the pipeline and its channels.
+struct FrameInputs {
+    pipeline: Pipeline,
+    /// The header fields every radio frame shares ([`header_template`]).
+    template: RadioFrameHeader,
     jobs: Receiver<Job>,
     free: Sender<Box<dyn DmaBuffer>>,
     bursts_back: Option<Sender<SensingBurst>>,
     reloads: Receiver<CalibrationTable>,
     stats: Arc<Stats>,
-    stop: Arc<AtomicBool>,
     max_frames: Option<u64>,
 }
 
@@ -693,8 +700,8 @@ impl Processing {
                 // enabled output's service too.
                 let publishing = &self.publishing;
                 let ports = self.output_tables.into_outputs(publishing).and_then(|outputs| {
-                    let publisher = RadioFramePublisher::new(publishing, self.pipeline.cells())?;
-                    Ok((publisher, outputs, self.pose_plan.open(publishing.prefix(), &self.stats)?))
+                    let publisher = RadioFramePublisher::new(publishing, self.frames.pipeline.cells())?;
+                    Ok((publisher, outputs, self.pose_plan.open(publishing.prefix(), &self.frames.stats)?))
                 });
                 let (publisher, outputs, pose_source) = match ports {
                     Ok(ports) => ports,
@@ -706,20 +713,7 @@ impl Processing {
                 info!(services = ?outputs.services(), "publishing derived outputs");
                 let _ = ready_tx.send(Ok(publisher.service().to_string()));
                 let stop = self.stop.clone();
-                let result = FrameLoop {
-                    pipeline: self.pipeline,
-                    publisher,
-                    outputs,
-                    template: self.template,
-                    pose_source,
-                    jobs: self.jobs,
-                    free: self.free,
-                    bursts_back: self.bursts_back,
-                    reloads: self.reloads,
-                    stats: self.stats,
-                    max_frames: self.max_frames,
-                }
-                .run(&stop);
+                let result = FrameLoop { frames: self.frames, publisher, outputs, pose_source }.run(&stop);
                 if result.is_err() {
                     stop.store(true, Ordering::SeqCst);
                 }
@@ -739,34 +733,16 @@ impl Processing {
 
 /// The processing thread once its publishers exist.
 struct FrameLoop {
-    pipeline: Pipeline,
+    frames: FrameInputs,
     publisher: RadioFramePublisher,
     outputs: Outputs,
-    template: RadioFrameHeader,
     pose_source: Option<Box<dyn PoseSource>>,
-    jobs: Receiver<Job>,
-    free: Sender<Box<dyn DmaBuffer>>,
-    bursts_back: Option<Sender<SensingBurst>>,
-    reloads: Receiver<CalibrationTable>,
-    stats: Arc<Stats>,
-    max_frames: Option<u64>,
 }
 
 impl FrameLoop {
     fn run(self, stop: &AtomicBool) -> Result<(), DaemonError> {
-        let FrameLoop {
-            mut pipeline,
-            publisher,
-            mut outputs,
-            template,
-            mut pose_source,
-            jobs,
-            free,
-            bursts_back,
-            reloads,
-            stats,
-            max_frames,
-        } = self;
+        let FrameLoop { frames, publisher, mut outputs, mut pose_source } = self;
+        let FrameInputs { mut pipeline, template, jobs, free, bursts_back, reloads, stats, max_frames } = frames;
         let stats = &*stats;
         let mut last_sequence: Option<u64> = None;
         let mut published = 0u64;
