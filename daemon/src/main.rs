@@ -37,8 +37,9 @@ struct Cli {
     /// valid, 1 with the error otherwise. Touches no hardware.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["config", "frames"])]
     check_config: Option<PathBuf>,
-    /// Prefix of the iceoryx2 service names (overrides publish.service_prefix).
-    #[arg(long, value_name = "PREFIX")]
+    /// Prefix of the iceoryx2 service names (overrides publish.service_prefix); `--prefix`, as
+    /// `rascene` spells it, works too.
+    #[arg(long, value_name = "PREFIX", visible_alias = "prefix")]
     service_prefix: Option<String>,
     /// With --sim: a peer receives the payload stream and writes each packet it decodes to FILE
     /// (records: u64 LE sequence, u16 LE stream id, u32 LE length, payload; `[sim.peer]` for
@@ -510,6 +511,8 @@ async fn supervise(daemon: &Daemon, publish: &rascened::config::PublishConfig) {
             }
             _ = poll.tick() => {
                 if daemon.finished() { break; }
+                // A status reader (another user's `rascene status`) gets the latest at once.
+                if let Some(publisher) = &status_publisher { publisher.connect_new_subscribers(); }
             }
         }
     }

@@ -922,6 +922,9 @@ pub struct ReplaySummary {
 /// Publishes recorded messages (header then payload bytes) as samples of one service.
 trait NativeSink {
     fn publish_bytes(&self, message: &[u8]) -> Result<(), RecordingError>;
+    /// Hands a subscriber that arrived since the last message its history now, not at the
+    /// service's next message (a second or more away for the status).
+    fn connect_new_subscribers(&self);
 }
 
 impl<T, H> NativeSink for rascened::publisher::SamplePublisher<T, H>
@@ -946,6 +949,10 @@ where
             }
         })?;
         Ok(())
+    }
+
+    fn connect_new_subscribers(&self) {
+        rascened::publisher::SamplePublisher::connect_new_subscribers(self)
     }
 }
 
@@ -1324,6 +1331,7 @@ pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<Re
                 let (origin, first) = *pace.get_or_insert((Instant::now(), log_time));
                 let due = origin + Duration::from_nanos(log_time.saturating_sub(first)).div_f64(speed);
                 while let Some(left) = due.checked_duration_since(Instant::now()) {
+                    sinks.values().for_each(|(sink, _)| sink.connect_new_subscribers());
                     if node.wait(left.min(Duration::from_millis(100))).is_err() {
                         summary.interrupted = true;
                         return Ok(ControlFlow::Break(()));
