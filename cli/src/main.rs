@@ -115,9 +115,10 @@ enum Command {
         /// Reprocess the raw frames (a recording made with --raw).
         #[arg(long)]
         reprocess: bool,
-        /// The daemon configuration whose pipeline reprocesses (default: the one recorded with
-        /// the raw frames, `<prefix>/config`).
-        #[arg(long, value_name = "FILE", requires = "reprocess")]
+        /// A daemon configuration: its `[publish.qos]` sizes the services the replay creates
+        /// (default: each service's own) and, with --reprocess, its pipeline reprocesses
+        /// (default: the one recorded with the raw frames, `<prefix>/config`).
+        #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
         /// The calibration reprocessed frames get: each frame's recorded one, the
         /// configuration's `[sensing] calibration_file`, or none.
@@ -215,31 +216,7 @@ fn request(socket: &PathBuf, command: &str) -> Result<Reply, String> {
 }
 
 fn print_status(s: &StatusReport) {
-    println!(
-        "{:.1} frames/s ({} published) | latency p50 {:.1} ms max {:.1} ms | processing p50 {:.1} ms max {:.1} ms",
-        s.frames_per_s,
-        s.frames_published,
-        s.latency_p50_ms,
-        s.latency_max_ms,
-        s.processing_p50_ms,
-        s.processing_max_ms
-    );
-    println!(
-        "dropped: processing behind {}, lost in sequence {}, publish errors {}",
-        s.dropped_processing_behind, s.lost_in_sequence, s.publish_errors
-    );
-    println!(
-        "board faults: timeouts {}, DMA {}, core {}, short transfers {}, missed interrupts {} (DMA resets {})",
-        s.timeouts, s.dma_errors, s.core_errors, s.short_transfers, s.missed_interrupts, s.dma_resets
-    );
-    let temperature = s.temperature_c.map_or("not read yet".to_string(), |t| format!("{t:.1} °C"));
-    println!(
-        "RF {}{} | sensing {} | temperature {temperature} | {}",
-        if s.rf_on { "on" } else { "off" },
-        if s.rf_requested { "" } else { " (off by request)" },
-        if s.sensing { "on" } else { "stopped by request" },
-        if s.calibrated { "calibrated" } else { "uncalibrated" }
-    );
+    print_figures(&s.to_message(0, 0));
     match &s.payload {
         Some(p) => println!(
             "payload: accepted {} ({:.1} MB), refused {} (oversized {}, malformed {}, rx overflow {}), sent {} ({:.1} MB; \
@@ -391,13 +368,12 @@ fn replay(prefix: &str, command: &Command) -> Result<(), String> {
     else {
         unreachable!()
     };
-    let reprocess = match (reprocess, config) {
-        (false, _) => None,
-        (true, config) => Some(Reprocess {
-            config: match config {
-                Some(path) => Some(DaemonConfig::from_path(path).map_err(|e| e.to_string())?),
-                None => None,
-            },
+    let config = config.as_deref().map(DaemonConfig::from_path).transpose().map_err(|e| e.to_string())?;
+    let qos = config.as_ref().map(|c| c.publish.qos.clone()).unwrap_or_default();
+    let reprocess = match reprocess {
+        false => None,
+        true => Some(Reprocess {
+            config,
             calibration: match calibration {
                 CalibrationArg::Recorded => CalibrationChoice::Recorded,
                 CalibrationArg::Configured => CalibrationChoice::Configured,
@@ -424,6 +400,7 @@ fn replay(prefix: &str, command: &Command) -> Result<(), String> {
         repeat: *repeat,
         reprocess,
         salvage: *salvage,
+        qos,
     };
     let mut terminal = Terminal::new("replaying", *quiet);
     let summary = recording::replay(&options, &mut terminal).map_err(|e| e.to_string())?;
@@ -510,22 +487,10 @@ fn quicklook(prefix: &str, command: &Command) -> Result<(), String> {
     Ok(())
 }
 
-/// The latest `<prefix>/status`, for a daemon whose control socket this user cannot reach (or
-/// a replay, which has none). Its payload counters are the published subset.
-fn print_published_status(prefix: &str, status: &DaemonStatus, json: bool) {
+/// The figures every status has, the daemon's answer and the published one alike: rate and
+/// latency, drops by cause, board faults, RF, sensing, temperature, calibration.
+fn print_figures(status: &DaemonStatus) {
     use rascene_proto::status::*;
-    let age_s = rascened::stats::unix_time_ns().saturating_sub(status.sys_timestamp_ns) as f64 / 1e9;
-    if json {
-        // Every field under its `DaemonStatus` name (MESSAGES.md); a temperature not read yet is null.
-        let mut value = serde_json::to_value(rascene_proto::layout::FieldValues::of(status)).expect("serialises");
-        value["source"] = format!("{prefix}/status").into();
-        value["age_s"] = age_s.into();
-        println!("{value}");
-        return;
-    }
-    println!(
-        "(from {prefix}/status, published {age_s:.1} s ago: no control socket answered, control commands need one)"
-    );
     println!(
         "{:.1} frames/s ({} published) | latency p50 {:.1} ms max {:.1} ms | processing p50 {:.1} ms max {:.1} ms",
         status.frames_per_s,
@@ -562,7 +527,26 @@ fn print_published_status(prefix: &str, status: &DaemonStatus, json: bool) {
         if flag(FLAG_CALIBRATED) { "calibrated" } else { "uncalibrated" },
         if flag(FLAG_SIMULATED) { " | simulated board" } else { "" }
     );
-    if flag(FLAG_PAYLOAD) {
+}
+
+/// The latest `<prefix>/status`, for a daemon whose control socket this user cannot reach (or
+/// a replay, which has none). Its payload counters are the published subset.
+fn print_published_status(prefix: &str, status: &DaemonStatus, json: bool) {
+    use rascene_proto::status::FLAG_PAYLOAD;
+    let age_s = rascened::stats::unix_time_ns().saturating_sub(status.sys_timestamp_ns) as f64 / 1e9;
+    if json {
+        // Every field under its `DaemonStatus` name (MESSAGES.md); a temperature not read yet is null.
+        let mut value = serde_json::to_value(rascene_proto::layout::FieldValues::of(status)).expect("serialises");
+        value["source"] = format!("{prefix}/status").into();
+        value["age_s"] = age_s.into();
+        println!("{value}");
+        return;
+    }
+    println!(
+        "(from {prefix}/status, published {age_s:.1} s ago: no control socket answered, control commands need one)"
+    );
+    print_figures(status);
+    if status.flags & FLAG_PAYLOAD != 0 {
         println!(
             "payload: accepted {} ({:.1} MB), refused {}, sent {} ({:.1} MB), comm DMA faults {}, resent {}",
             status.payload_accepted_packets,

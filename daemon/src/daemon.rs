@@ -33,11 +33,12 @@ use crate::outputs::{OutputTables, Outputs};
 use crate::payload::tx::{SensingBurst, SensingLane};
 use crate::payload::{Ingest, IngestSnapshot, PayloadReceiver, TxCounters, TxScheduler, TxSnapshot};
 use crate::pose::{PoseConfig, PoseSource, PoseSourceKind, ServicePoseSource};
-use crate::publisher::{PublishError, Publishing, RadioFramePublisher};
+use crate::publisher::Publishing;
 use crate::stats::Stats;
 use rascene_dsp::pipeline::Pipeline;
 use rascene_dsp::tx::SensingWaveform;
 use rascene_proto::calibration::CalibrationTable;
+use rascene_proto::ipc::{PublishError, RadioFramePublisher};
 use rascene_proto::Complex32;
 
 /// The pose source `[pose] source` chose; a service source is opened on the processing thread
@@ -700,7 +701,7 @@ impl Processing {
                 // enabled output's service too.
                 let publishing = &self.publishing;
                 let ports = self.output_tables.into_outputs(publishing).and_then(|outputs| {
-                    let publisher = RadioFramePublisher::new(publishing, self.frames.pipeline.cells())?;
+                    let publisher = publishing.radio_frame(self.frames.pipeline.cells())?;
                     Ok((publisher, outputs, self.pose_plan.open(publishing.prefix(), &self.frames.stats)?))
                 });
                 let (publisher, outputs, pose_source) = match ports {

@@ -4,7 +4,7 @@ use rascene_driver::DriverError;
 use thiserror::Error;
 
 use crate::payload::IngestError;
-use crate::publisher::PublishError;
+use rascene_proto::ipc::PublishError;
 
 #[derive(Debug, Error)]
 pub enum DaemonError {

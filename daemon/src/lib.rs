@@ -9,7 +9,6 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod error;
-pub mod ipc_root;
 pub mod local_socket;
 pub mod outputs;
 pub mod payload;

@@ -238,7 +238,8 @@ fn run(cli: Cli) -> Result<(), String> {
     config.validate().map_err(|e| e.to_string())?;
     // Before the board is touched: a root another user controls would fail the first
     // publisher, after the board was set up.
-    rascened::ipc_root::check_root(&rascened::ipc_root::configured_root())?;
+    use rascene_proto::ipc::root::{check_root, configured_root};
+    check_root(&configured_root()).map_err(|e| e.to_string())?;
     let setup = if cli.sim {
         open_sim_board(&config, &cli)?
     } else {

@@ -34,7 +34,7 @@ use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 use tracing::warn;
 
-use crate::publisher::PublishError;
+use rascene_proto::ipc::{service_node, setup_error, PublishError};
 
 /// A sensor pose in the world frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -301,9 +301,9 @@ impl ServicePoseSource {
     /// [`rascene_proto::pose::qos`] either way), and subscribes.
     pub fn open(prefix: &str, config: &PoseConfig) -> Result<Self, PublishError> {
         let service = service_name(prefix, POSE_SERVICE);
-        let (node, name) = crate::publisher::node_and_name(&service)?;
+        let (node, name) = service_node(&service)?;
         let service_name = service.as_str();
-        let setup = |what| move |e: &dyn std::fmt::Debug| crate::publisher::setup_error(service_name, what, e);
+        let setup = |what| move |e: &dyn std::fmt::Debug| setup_error(service_name, what, e);
         let poses = open_or_create_service(&node, &name).map_err(|e| {
             setup("cannot open or create the pose service (does its producer use the QoS of MESSAGES.md?)")(&e)
         })?;

@@ -20,7 +20,6 @@ use rascene_proto::schedule::FrameSchedule;
 use rascene_proto::Complex32;
 use rascened::board::sim::backend::{board_parts, rx_buffer};
 use rascened::outputs::{OutputTables, OutputsConfig};
-use rascened::publisher::RadioFramePublisher;
 
 struct CountingAllocator;
 
@@ -87,7 +86,7 @@ fn processing_and_publishing_a_frame_allocate_nothing() {
     let mut cells = vec![MaybeUninit::<f32>::uninit(); pipeline.cells()];
     let prefix = format!("rascene-test-{}-alloc", std::process::id());
     let publishing = rascened::publisher::Publishing::new(&prefix, &Default::default(), Default::default());
-    let publisher = RadioFramePublisher::new(&publishing, pipeline.cells()).unwrap();
+    let publisher = publishing.radio_frame(pipeline.cells()).unwrap();
     let publish = |pipeline: &mut Pipeline| {
         publisher
             .publish(RadioFrameHeader::default(), |cells, h| {

@@ -525,6 +525,24 @@ fn socket_file_lifecycle() {
 }
 
 #[test]
+fn a_udp_port_in_use_is_refused_naming_the_key_and_the_step_and_leaves_no_socket_file() {
+    let dir = Scratch::new("udp-taken");
+    let taken = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let config = PayloadConfig { udp_bind: addr.clone(), ..dir.config() };
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let refused = Ingest::start(&config, runtime.handle()).err().expect("a port another socket holds");
+    let said = refused.to_string();
+    assert!(
+        matches!(&refused, rascened::payload::IngestError::Udp { step: "bind", source, .. }
+            if source.kind() == std::io::ErrorKind::AddrInUse),
+        "{refused:?}"
+    );
+    assert!(said.starts_with(&format!("payload.udp_bind = {addr}: cannot bind: ")), "{said}");
+    assert!(!config.unix_socket_path.exists(), "the socket file made before the refusal is removed");
+}
+
+#[test]
 fn config_errors_name_the_key_and_the_range() {
     let e = DaemonConfig::from_toml_str("[payload]\nudp_bind = \"0.0.0.0:47800\"\n").unwrap_err().to_string();
     assert!(e.contains("payload.udp_bind") && e.contains("loopback"), "{e}");

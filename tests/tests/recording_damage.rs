@@ -199,10 +199,21 @@ fn flipped_bytes_are_refused_with_their_chunk_and_offset_and_salvage_skips_just_
     assert!(statuses >= 2, "{statuses} status messages in 3 s of recording");
 
     // A replay has no control socket: `rascene status` reads its published status instead, and
-    // an interrupted replay says how far it came.
+    // an interrupted replay says how far it came. Its services are sized by the `[publish.qos]`
+    // of --config, as the daemon's are.
     let replay_prefix = unique_prefix("replay-status");
+    let qos = scratch.path().join("qos.toml");
+    std::fs::write(&qos, "[publish.qos.radio_frame]\nmax_subscribers = 1\n").unwrap();
     let looping = Command::new(binary("rascene"))
-        .args(["--prefix", &replay_prefix, "replay", "--loop", path.to_str().unwrap()])
+        .args([
+            "--prefix",
+            &replay_prefix,
+            "replay",
+            "--loop",
+            "--config",
+            qos.to_str().unwrap(),
+            path.to_str().unwrap(),
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -220,6 +231,20 @@ fn flipped_bytes_are_refused_with_their_chunk_and_offset_and_salvage_skips_just_
     let json = rascene(&["--prefix", &replay_prefix, "status", "--json"]);
     let value: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
     assert!(value["frames_published"].as_u64().is_some() && value["source"].is_string(), "{value}");
+    {
+        use iceoryx2::prelude::SignalHandlingMode;
+        use rascene_proto::ipc::{consumer_node, subscribe, SubscribeError};
+        use rascene_proto::radio_frame::{RadioFrameHeader, RADIO_FRAME_SERVICE};
+        let node = consumer_node(SignalHandlingMode::Disabled).unwrap();
+        let admitted = subscribe::<f32, RadioFrameHeader>(&node, &replay_prefix, RADIO_FRAME_SERVICE).unwrap();
+        assert!(admitted.is_some(), "the replay's radio frame service exists");
+        let second = subscribe::<f32, RadioFrameHeader>(&node, &replay_prefix, RADIO_FRAME_SERVICE);
+        assert!(
+            matches!(&second, Err(SubscribeError::Iceoryx { what: "cannot create a subscriber", .. })),
+            "a second subscriber of a replayed service configured for one: {:?}",
+            second.map(|s| s.is_some())
+        );
+    }
     Command::new("kill").args(["-INT", &looping.id().to_string()]).status().unwrap();
     let stopped = looping.wait_with_output().unwrap();
     assert!(stopped.status.success() && text(&stopped).contains("interrupted after"), "{}", text(&stopped));

@@ -8,6 +8,7 @@
 //! Foxglove as it is: the strongest cells of each radio frame as `foxglove.PointCloud` in the
 //! sensor frame, and the sensor pose as `foxglove.FrameTransform`.
 
+use rascened::publisher::Publishing;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Debug;
 use std::fs::File;
@@ -199,7 +200,7 @@ pub enum RecordingError {
     #[error(transparent)]
     Subscribe(#[from] rascene_proto::ipc::SubscribeError),
     #[error(transparent)]
-    Publish(#[from] rascened::publisher::PublishError),
+    Publish(#[from] rascene_proto::ipc::PublishError),
     #[error("{0}")]
     Setup(String),
 }
@@ -319,15 +320,8 @@ fn open_source_when_created(
     wait: Duration,
     hint: &'static str,
 ) -> Result<Box<dyn NativeSource>, RecordingError> {
-    let since = Instant::now();
-    loop {
-        if let Some(source) = open_source(node, prefix, kind)? {
-            return Ok(source);
-        }
-        if since.elapsed() >= wait || node.wait(Duration::from_millis(50)).is_err() {
-            return Err(RecordingError::NoService { service: service_name(prefix, kind.suffix()), hint });
-        }
-    }
+    rascene_proto::ipc::when_created(node, wait, || open_source(node, prefix, kind))?
+        .ok_or_else(|| RecordingError::NoService { service: service_name(prefix, kind.suffix()), hint })
 }
 
 /// The hint when `<prefix>/radio_frame` does not exist.
@@ -896,6 +890,9 @@ pub struct ReplayOptions {
     pub reprocess: Option<Reprocess>,
     /// Skip damaged chunks instead of stopping at the first.
     pub salvage: bool,
+    /// `[publish.qos]` for every service the replay creates: sized for this host's
+    /// subscribers, like the daemon's (absent: each service's default).
+    pub qos: BTreeMap<String, rascened::publisher::QosConfig>,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -927,7 +924,7 @@ trait NativeSink {
     fn connect_new_subscribers(&self);
 }
 
-impl<T, H> NativeSink for rascened::publisher::SamplePublisher<T, H>
+impl<T, H> NativeSink for rascene_proto::ipc::SamplePublisher<T, H>
 where
     T: Pod + ZeroCopySend + Debug + 'static,
     H: Pod + Default + ZeroCopySend + Debug + 'static,
@@ -952,29 +949,36 @@ where
     }
 
     fn connect_new_subscribers(&self) {
-        rascened::publisher::SamplePublisher::connect_new_subscribers(self)
+        rascene_proto::ipc::SamplePublisher::connect_new_subscribers(self)
     }
 }
 
-fn create_sink(prefix: &str, kind: NativeKind, max_message: usize) -> Result<Box<dyn NativeSink>, RecordingError> {
-    use rascened::publisher::SamplePublisher;
-    fn sink<T, H>(prefix: &str, kind: NativeKind, max_message: usize) -> Result<Box<dyn NativeSink>, RecordingError>
+fn create_sink(
+    publishing: &Publishing,
+    kind: NativeKind,
+    max_message: usize,
+) -> Result<Box<dyn NativeSink>, RecordingError> {
+    fn sink<T, H>(
+        publishing: &Publishing,
+        kind: NativeKind,
+        max_message: usize,
+    ) -> Result<Box<dyn NativeSink>, RecordingError>
     where
         T: Pod + ZeroCopySend + Debug + 'static,
         H: Pod + Default + ZeroCopySend + Debug + 'static,
     {
         let max_len = (max_message.saturating_sub(std::mem::size_of::<H>()) / std::mem::size_of::<T>()).max(1);
-        Ok(Box::new(SamplePublisher::<T, H>::create_with_qos(prefix, kind.suffix(), max_len, &kind.qos())?))
+        Ok(Box::new(publishing.create::<T, H>(kind.suffix(), max_len, &kind.qos())?))
     }
     match kind {
-        NativeKind::RadioFrame => sink::<f32, RadioFrameHeader>(prefix, kind, max_message),
-        NativeKind::VoxelGrid => sink::<f32, VoxelGridHeader>(prefix, kind, max_message),
-        NativeKind::Points => sink::<Point, PointsHeader>(prefix, kind, max_message),
-        NativeKind::Cir => sink::<f32, CirHeader>(prefix, kind, max_message),
-        NativeKind::Status => sink::<u8, DaemonStatus>(prefix, kind, max_message),
-        NativeKind::Raw => sink::<u8, RawFrameHeader>(prefix, kind, max_message),
-        NativeKind::Calibration => sink::<u8, CalibrationHeader>(prefix, kind, max_message),
-        NativeKind::Config => sink::<u8, ConfigHeader>(prefix, kind, max_message),
+        NativeKind::RadioFrame => sink::<f32, RadioFrameHeader>(publishing, kind, max_message),
+        NativeKind::VoxelGrid => sink::<f32, VoxelGridHeader>(publishing, kind, max_message),
+        NativeKind::Points => sink::<Point, PointsHeader>(publishing, kind, max_message),
+        NativeKind::Cir => sink::<f32, CirHeader>(publishing, kind, max_message),
+        NativeKind::Status => sink::<u8, DaemonStatus>(publishing, kind, max_message),
+        NativeKind::Raw => sink::<u8, RawFrameHeader>(publishing, kind, max_message),
+        NativeKind::Calibration => sink::<u8, CalibrationHeader>(publishing, kind, max_message),
+        NativeKind::Config => sink::<u8, ConfigHeader>(publishing, kind, max_message),
     }
 }
 
@@ -1108,7 +1112,7 @@ impl Recording {
 /// The pipeline and outputs of `rascene replay --reprocess`.
 struct Reprocessor {
     pipeline: rascene_dsp::pipeline::Pipeline,
-    publisher: rascened::publisher::RadioFramePublisher,
+    publisher: rascene_proto::ipc::RadioFramePublisher,
     outputs: rascened::outputs::Outputs,
     template: RadioFrameHeader,
     numerology: rascene_proto::numerology::OfdmNumerology,
@@ -1120,7 +1124,11 @@ struct Reprocessor {
 }
 
 impl Reprocessor {
-    fn new(prefix: &str, reprocess: &Reprocess, recording: &Recording) -> Result<Reprocessor, RecordingError> {
+    fn new(
+        publishing: &Publishing,
+        reprocess: &Reprocess,
+        recording: &Recording,
+    ) -> Result<Reprocessor, RecordingError> {
         let mut config = match &reprocess.config {
             Some(config) => config.clone(),
             None => recording.processing_config()?,
@@ -1154,9 +1162,8 @@ impl Reprocessor {
             String::new(),
         );
         let template = rascened::daemon::header_template(&pipeline, false, calibration.is_some());
-        let publishing = rascened::publisher::Publishing::new(prefix, &config.publish.qos, Default::default());
-        let publisher = rascened::publisher::RadioFramePublisher::new(&publishing, pipeline.cells())?;
-        let outputs = tables.into_outputs(&publishing)?;
+        let publisher = publishing.radio_frame(pipeline.cells())?;
+        let outputs = tables.into_outputs(publishing)?;
         let in_effect = (reprocess.calibration != CalibrationChoice::Recorded).then_some(0);
         Ok(Reprocessor {
             pipeline,
@@ -1252,7 +1259,7 @@ impl Reprocessor {
             measured,
             |_| {},
         )
-        .map_err(rascened::publisher::PublishError::from)?;
+        .map_err(rascene_proto::ipc::PublishError::from)?;
         Ok(())
     }
 }
@@ -1264,6 +1271,7 @@ pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<Re
     let mode = if options.salvage { ReadMode::Salvage } else { ReadMode::Strict };
     let recording = Recording::open_with(&options.input, mode)?;
     let (channels, read) = recording.native_channels()?;
+    let publishing = Publishing::new(&options.prefix, &options.qos, Default::default());
     let has = |kind| channels.iter().any(|c| c.kind == kind);
     let mut reprocessor = match &options.reprocess {
         Some(_) if !has(NativeKind::Raw) => {
@@ -1272,7 +1280,7 @@ pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<Re
                 detail: "holds no raw frames to reprocess: record with rascene record --raw".into(),
             });
         }
-        Some(reprocess) => Some(Reprocessor::new(&options.prefix, reprocess, &recording)?),
+        Some(reprocess) => Some(Reprocessor::new(&publishing, reprocess, &recording)?),
         None => None,
     };
     // Reprocessing makes the radio frames and their outputs anew, from the raw frames.
@@ -1298,7 +1306,7 @@ pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<Re
             continue;
         }
         let service = service_name(&options.prefix, channel.kind.suffix());
-        let sink = create_sink(&options.prefix, channel.kind, channel.max_message_bytes)?;
+        let sink = create_sink(&publishing, channel.kind, channel.max_message_bytes)?;
         summary.published.insert(service.clone(), 0);
         sinks.insert(channel.topic.clone(), (sink, service));
     }

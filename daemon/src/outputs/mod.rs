@@ -30,12 +30,13 @@ use std::mem::MaybeUninit;
 use rascene_proto::{Complex32, ConfigError};
 use serde::{Deserialize, Serialize};
 
-use crate::publisher::{PublishError, Publishing, SamplePublisher};
+use crate::publisher::Publishing;
 use rascene_dsp::grid::Grid;
 use rascene_dsp::keyframe_window::{FrameLayout, KeyframeWindow, WindowConfig};
 use rascene_dsp::point_spread::PointSpread;
 use rascene_dsp::points::{PointDetector, PointsConfig};
 use rascene_dsp::voxel_grid::{VoxelGridConfig, VoxelResampler};
+use rascene_proto::ipc::{PublishError, SamplePublisher};
 
 /// `[outputs]` in the config file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

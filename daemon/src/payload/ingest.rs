@@ -47,8 +47,8 @@ pub enum IngestError {
     Config(#[from] ConfigError),
     #[error("payload.unix_socket_path = {path:?}: {reason}")]
     UnixSocket { path: PathBuf, reason: crate::local_socket::LocalSocketError },
-    #[error("payload.udp_bind = {addr}: {reason}")]
-    Udp { addr: String, reason: String },
+    #[error("payload.udp_bind = {addr}: cannot {step}: {source}")]
+    Udp { addr: String, step: &'static str, source: std::io::Error },
 }
 
 /// The running ingest. Dropping it (or [`Ingest::shutdown`]) closes the sockets and removes
@@ -91,10 +91,11 @@ impl Ingest {
         let udp = match config.udp_enabled {
             true => {
                 let udp = bind_udp(udp_addr, config.udp_receive_buffer_bytes)
-                    .map_err(|reason| IngestError::Udp { addr: config.udp_bind.clone(), reason })?;
-                ingest.udp_addr = Some(udp.local_addr().map_err(|e| IngestError::Udp {
+                    .map_err(|(step, source)| IngestError::Udp { addr: config.udp_bind.clone(), step, source })?;
+                ingest.udp_addr = Some(udp.local_addr().map_err(|source| IngestError::Udp {
                     addr: config.udp_bind.clone(),
-                    reason: format!("cannot read the bound address: {e}"),
+                    step: "read the bound address",
+                    source,
                 })?);
                 Some(udp)
             }
@@ -118,9 +119,10 @@ impl Ingest {
         })?;
         ingest.tasks.push(runtime.spawn(accept_loop(listener, shared.clone())));
         if let Some(udp) = udp {
-            let udp = UdpSocket::from_std(udp).map_err(|e| IngestError::Udp {
+            let udp = UdpSocket::from_std(udp).map_err(|source| IngestError::Udp {
                 addr: config.udp_bind.clone(),
-                reason: format!("cannot register with the I/O runtime: {e}"),
+                step: "register with the I/O runtime",
+                source,
             })?;
             ingest.tasks.push(runtime.spawn(udp_loop(udp, shared)));
         }
@@ -178,15 +180,16 @@ impl Drop for Ingest {
     }
 }
 
-fn bind_udp(addr: SocketAddr, receive_buffer: u32) -> Result<std::net::UdpSocket, String> {
-    let socket = std::net::UdpSocket::bind(addr).map_err(|e| format!("cannot bind: {e}"))?;
-    socket.set_nonblocking(true).map_err(|e| format!("cannot make non-blocking: {e}"))?;
+/// The bound, non-blocking socket, or the step that failed and why.
+fn bind_udp(addr: SocketAddr, receive_buffer: u32) -> Result<std::net::UdpSocket, (&'static str, std::io::Error)> {
+    let socket = std::net::UdpSocket::bind(addr).map_err(|e| ("bind", e))?;
+    socket.set_nonblocking(true).map_err(|e| ("make it non-blocking", e))?;
     if receive_buffer != 0 {
         setsockopt(&socket, sockopt::RcvBuf, &(receive_buffer as usize))
-            .map_err(|e| format!("cannot set SO_RCVBUF (payload.udp_receive_buffer_bytes): {e}"))?;
+            .map_err(|e| ("set SO_RCVBUF (payload.udp_receive_buffer_bytes)", e.into()))?;
     }
     // Without it, datagrams the kernel drops on a full receive buffer would go uncounted.
-    setsockopt(&socket, sockopt::RxqOvfl, &1).map_err(|e| format!("cannot enable SO_RXQ_OVFL: {e}"))?;
+    setsockopt(&socket, sockopt::RxqOvfl, &1).map_err(|e| ("enable SO_RXQ_OVFL", e.into()))?;
     Ok(socket)
 }
 

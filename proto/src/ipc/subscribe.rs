@@ -1,7 +1,5 @@
-//! The consumer's side of the daemon's services (feature `ipc`): a node, and a typed subscriber
-//! of `<prefix>/<suffix>` opened with the service's own QoS (the deepest queue it allows), as
-//! the user tool, the tests and any Rust consumer open them. The publisher's side is the
-//! daemon's (`rascened::publisher`).
+//! The consumer's side: a node, and a typed subscriber of `<prefix>/<suffix>` opened with the
+//! service's own QoS (the deepest queue it allows).
 
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
@@ -74,12 +72,24 @@ pub fn subscribe_when_created<T: Debug + ZeroCopySend + 'static, H: Debug + Zero
     timeout: Duration,
 ) -> Result<SampleSubscriber<T, H>, SubscribeError> {
     let since = Instant::now();
+    when_created(node, timeout, || subscribe(node, prefix, suffix))?
+        .ok_or_else(|| SubscribeError::NotCreated { service: service_name(prefix, suffix), waited: since.elapsed() })
+}
+
+/// Tries `open` until it finds its service (`Some`), for up to `timeout`; `None` when the time
+/// is up or the node is asked to terminate first. An error of `open` ends the wait.
+pub fn when_created<R, E>(
+    node: &Node<ipc::Service>,
+    timeout: Duration,
+    mut open: impl FnMut() -> Result<Option<R>, E>,
+) -> Result<Option<R>, E> {
+    let since = Instant::now();
     loop {
-        if let Some(subscriber) = subscribe(node, prefix, suffix)? {
-            return Ok(subscriber);
+        if let Some(opened) = open()? {
+            return Ok(Some(opened));
         }
         if since.elapsed() >= timeout || node.wait(Duration::from_millis(20)).is_err() {
-            return Err(SubscribeError::NotCreated { service: service_name(prefix, suffix), waited: since.elapsed() });
+            return Ok(None);
         }
     }
 }
