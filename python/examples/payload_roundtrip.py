@@ -4,19 +4,22 @@
 Example:
     rascened --sim --peer-output /tmp/peer.records &
     python examples/payload_roundtrip.py video.mp4 --peer-output /tmp/peer.records
+    # a daemon of another prefix (rascened --sim --prefix lab):
+    python examples/payload_roundtrip.py video.mp4 --prefix lab
 """
 
 import argparse
 import sys
 import time
 
-from rascene.payload import PayloadSender, read_peer_records
+from rascene.payload import PayloadSender, default_socket_path, read_peer_records
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("file", help="the file to send")
-    parser.add_argument("--socket", help="ingest socket (default: where rascened --sim listens)")
+    parser.add_argument("--prefix", default="rascene", help="the daemon's service prefix (default: rascene)")
+    parser.add_argument("--socket", help="ingest socket (default: where rascened --sim of --prefix listens)")
     parser.add_argument("--packet-bytes", type=int, default=8192, help="bytes per packet (<= [payload] max_packet_bytes)")
     parser.add_argument("--peer-output", help="the peer's record file, to check the file arrived intact")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the peer")
@@ -26,7 +29,7 @@ def main() -> int:
         data = f.read()
     packets = [data[i : i + args.packet_bytes] for i in range(0, len(data), args.packet_bytes)]
     started = time.monotonic()
-    with PayloadSender(args.socket) as sender:
+    with PayloadSender(args.socket or default_socket_path(args.prefix)) as sender:
         for p in packets:
             sender.send(p)
     print(f"sent {len(data)} bytes in {len(packets)} packets in {time.monotonic() - started:.2f} s")

@@ -1,7 +1,18 @@
-"""Python access to the radio frames of the Rascene sensing daemon `rascened`, and to its
-recordings (`rascene.recording`)."""
+"""Python access to what the Rascene sensing daemon `rascened` publishes (radio frames, voxel
+grids, points, CIRs, windows, status: `rascene.subscriber`), and to its recordings
+(`rascene.recording`).
+
+Importing the package sets iceoryx2's log level to errors only, unless `IOX2_LOG_LEVEL` says
+otherwise: its warnings (such as "No config file was loaded") are not the user's business.
+"""
+
+import iceoryx2 as _iox2
 
 from . import cir, points, pose, recording, status, voxel_grid, window
+
+__version__ = "0.1.0"
+
+_iox2.set_log_level_from_env_or(_iox2.LogLevel.Error)
 
 from .radio_frame import (
     ADC_CLIPPED,
@@ -34,15 +45,25 @@ from .recording import (
     radio_frame_cells,
 )
 from .status import DaemonStatus, StatusSubscriber
+from .cir import Cirs
+from .points import Points
 from .subscriber import (
     DEFAULT_PREFIX,
+    CirSubscriber,
+    PointsSubscriber,
     RadioFramePayload,
     RadioFrameSubscriber,
     ServiceUnavailableError,
+    Subscriber,
+    VoxelGridSubscriber,
+    WindowSubscriber,
     radio_frame_service_name,
 )
+from .voxel_grid import VoxelGrid
+from .window import Window
 
 __all__ = [
+    "__version__",
     "cir",
     "points",
     "pose",
@@ -62,8 +83,12 @@ __all__ = [
     "SIMULATED",
     "VERSION",
     "Cell",
+    "CirSubscriber",
+    "Cirs",
     "DaemonStatus",
     "FrameFlags",
+    "Points",
+    "PointsSubscriber",
     "RadioFrame",
     "RadioFrameError",
     "RadioFrameHeader",
@@ -74,6 +99,11 @@ __all__ = [
     "RecordingError",
     "ServiceUnavailableError",
     "StatusSubscriber",
+    "Subscriber",
+    "VoxelGrid",
+    "VoxelGridSubscriber",
+    "Window",
+    "WindowSubscriber",
     "azimuth_axis_deg",
     "elevation_axis_deg",
     "format_flags",

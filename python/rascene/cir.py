@@ -6,12 +6,15 @@ The header must stay byte-identical to the `#[repr(C)]` Rust struct
 """
 
 import ctypes
+from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 MAGIC = 0x52415349  # ASCII "RASI" as a big-endian u32
 VERSION = 1
 PAIRS = 256
+ELEMENTS = 16  # per side: pair p = tx * ELEMENTS + rx
 
 
 def cir_service_name(prefix: str = "rascene") -> str:
@@ -59,3 +62,33 @@ def pair_cirs(header: CirHeader, payload: np.ndarray) -> np.ndarray:
     if values.size != 2 * pairs * n_range:
         raise ValueError(f"payload of {values.size} floats; the header says 2 x {pairs} x {n_range}")
     return values.view(np.complex64).reshape(pairs, n_range)
+
+
+class Cirs(NamedTuple):
+    """One frame's channel impulse responses, complex64 of shape (pairs, n_range), indexed
+    [tx * 16 + rx, range bin]."""
+
+    header: CirHeader
+    data: npt.NDArray[np.complex64]
+
+    # The axes of `data`, in order (the names of `axes()`).
+    AXES = ("pair", "range_m")
+
+    def axes(self) -> dict[str, npt.NDArray[np.float64]]:
+        """The pair index p = tx * 16 + rx and the range of each bin centre, m."""
+        pairs, n_range = self.data.shape
+        return {
+            "pair": np.arange(pairs, dtype=np.float64),
+            "range_m": self.header.range_start_m
+            + self.header.range_step_m * np.arange(n_range, dtype=np.float64),
+        }
+
+    def by_element(self) -> npt.NDArray[np.complex64]:
+        """The same values as (tx, rx, n_range) (a view) for one-hot and Hadamard alike."""
+        pairs, n_range = self.data.shape
+        return self.data.reshape(ELEMENTS, pairs // ELEMENTS, n_range)
+
+
+def cirs(header: CirHeader, payload: npt.ArrayLike) -> Cirs:
+    """Checked `Cirs` of a header and its float32 payload (see `pair_cirs`)."""
+    return Cirs(header, pair_cirs(header, np.asarray(payload)))

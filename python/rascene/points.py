@@ -6,7 +6,7 @@ byte-identical to the `#[repr(C)]` Rust structs (`proto/src/points.rs`).
 """
 
 import ctypes
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -119,3 +119,20 @@ def point_array(
             f"payload of {points.size} points; the header says {header.number_of_elements}"
         )
     return points
+
+
+class Points(NamedTuple):
+    """One frame's detections: the header and a structured array of `header.number_of_elements`
+    points with the fields of `Point` (`points["x_m"]`, `points["intensity"]`, ...)."""
+
+    header: PointsHeader
+    points: npt.NDArray[np.void]
+
+    def xyz_m(self) -> npt.NDArray[np.float32]:
+        """The positions, shape (n, 3): x, y, z in m, sensor frame (x right, y boresight, z up)."""
+        return np.stack([self.points["x_m"], self.points["y_m"], self.points["z_m"]], axis=1)
+
+
+def points(header: PointsHeader, payload: Any) -> Points:
+    """Checked `Points` of a header and its payload (see `point_array`)."""
+    return Points(header, point_array(header, payload))

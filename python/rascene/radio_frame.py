@@ -136,6 +136,18 @@ class RadioFrame(NamedTuple):
     # float32, shape header.shape = (n_range, n_elevation, n_azimuth), owned by Python.
     data: npt.NDArray[np.float32]
 
+    # The axes of `data`, in order (the names of `axes()`).
+    AXES = ("range_m", "elevation_deg", "azimuth_deg")
+
+    def axes(self) -> dict[str, npt.NDArray[np.float64]]:
+        """The cell centres along each axis of `data`: range in m, elevation (toward +z) and
+        azimuth (from boresight toward +x) in degrees."""
+        return {
+            "range_m": range_axis_m(self.header),
+            "elevation_deg": elevation_axis_deg(self.header),
+            "azimuth_deg": azimuth_axis_deg(self.header),
+        }
+
 
 def _axis(start: float, step: float, count: int) -> npt.NDArray[np.float64]:
     return start + step * np.arange(count, dtype=np.float64)

@@ -33,6 +33,7 @@ from typing import IO, TYPE_CHECKING, Any, NamedTuple, Self, TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from . import cir, points, voxel_grid
 from .radio_frame import RadioFrame, RadioFrameHeader, validate_header
 
 if TYPE_CHECKING:
@@ -279,6 +280,29 @@ def radio_frame(message: "RecordedMessage") -> RadioFrame:
     float32 cube; the cube is a read-only view of the message)."""
     header = radio_frame_header(message.header)
     return RadioFrame(header, radio_frame_cells(header, message.payload))
+
+
+# What `decode` makes of a per-frame message: the type a live subscriber of its service yields.
+Sample = RadioFrame | voxel_grid.VoxelGrid | points.Points | cir.Cirs
+
+
+def decode(message: "RecordedMessage") -> Sample:
+    """A recorded radio frame, voxel grid, point cloud or CIR as the typed sample a live
+    subscriber of its service yields (`rascene.subscriber`), so that the same code reads both;
+    arrays are read-only views of the message. Raises `ValueError` for another kind."""
+    if message.kind == Kind.RADIO_FRAME:
+        return radio_frame(message)
+    if message.kind == Kind.VOXEL_GRID:
+        header = to_ctypes(message.header, voxel_grid.VoxelGridHeader)
+        return voxel_grid.voxel_grid(header, message.payload)
+    if message.kind == Kind.POINTS:
+        return points.points(to_ctypes(message.header, points.PointsHeader), message.payload)
+    if message.kind == Kind.CIR:
+        return cir.cirs(to_ctypes(message.header, cir.CirHeader), message.payload)
+    raise ValueError(
+        f"{message.topic}: no typed sample for kind {message.kind}; accepted: "
+        f"{Kind.RADIO_FRAME}, {Kind.VOXEL_GRID}, {Kind.POINTS}, {Kind.CIR}"
+    )
 
 
 class RawFrameParts(NamedTuple):
@@ -563,6 +587,17 @@ class Recording:
                 )
 
         return generate()
+
+    def frames(self, kind: Kind | str, *, log_time_order: bool = True) -> Iterator[Sample]:
+        """The messages of `kind` (radio_frame, voxel_grid, points or cir), decoded as a live
+        subscriber's `frames()` yields them (`decode`)."""
+        kind = Kind(kind)
+        if kind not in (Kind.RADIO_FRAME, Kind.VOXEL_GRID, Kind.POINTS, Kind.CIR):
+            raise ValueError(
+                f"no typed samples for kind {kind}; accepted: {Kind.RADIO_FRAME}, "
+                f"{Kind.VOXEL_GRID}, {Kind.POINTS}, {Kind.CIR}"
+            )
+        return (decode(m) for m in self.messages(kinds=[kind], log_time_order=log_time_order))
 
     def foxglove_messages(
         self, topics: Iterable[str] | str | None = None, *, log_time_order: bool = True

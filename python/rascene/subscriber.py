@@ -1,13 +1,23 @@
-"""Subscribing to the radio frames that `rascened` publishes over iceoryx2."""
+"""Subscribing to what `rascened` (or a replay) publishes over iceoryx2: every per-frame
+output through one API, `frames()`, yielding typed samples whose numpy arrays are shaped by
+their axes (`AXES`, `axes()`).
+
+    with VoxelGridSubscriber("rascene") as grids:
+        for grid in grids.frames(timeout_s=2.0):
+            x_m = grid.axes()["x_m"]
+"""
 
 import ctypes
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from types import TracebackType
+from typing import Any, Generic, TypeVar
 
 import iceoryx2 as iox2
 import numpy as np
+import numpy.typing as npt
 
+from . import cir, points, voxel_grid, window
 from .radio_frame import RadioFrame, RadioFrameError, RadioFrameHeader, validate_header
 
 DEFAULT_PREFIX = "rascene"
@@ -39,12 +49,16 @@ def _deadline_after(timeout_s: float | None) -> float | None:
     return None if timeout_s is None else time.monotonic() + timeout_s
 
 
-class RadioFrameSubscriber:
-    """Receives the radio frames of one `rascened` instance.
+T = TypeVar("T")
 
-    Both services are opened, never created: they exist only while the daemon
-    runs, and the daemon owns their configuration. Shared memory is created
-    with mode 0600, so the subscriber has to run as the daemon's user.
+
+class Subscriber(Generic[T]):
+    """Receives the samples of one service `<prefix>/<suffix>` of one `rascened` instance (or
+    replay), decoded into `T`.
+
+    Both services of the name (publish-subscribe and event) are opened, never created: they
+    exist only while the publisher runs, and it owns their configuration. Shared memory is
+    created with mode 0600, so the subscriber has to run as the publisher's user.
 
     Use it as a context manager so its ports are released deterministically::
 
@@ -53,8 +67,18 @@ class RadioFrameSubscriber:
                 ...
     """
 
-    def __init__(self, prefix: str = DEFAULT_PREFIX) -> None:
-        self.service_name = radio_frame_service_name(prefix)
+    def __init__(
+        self,
+        prefix: str,
+        suffix: str,
+        element: Any,
+        header_type: type[ctypes.Structure],
+        decode: Callable[[Any, npt.NDArray[np.uint8]], T],
+    ) -> None:
+        self.service_name = f"{prefix}/{suffix}"
+        self._element = element
+        self._header_type = header_type
+        self._decode = decode
         # The library must not take over SIGINT/SIGTERM of the host process
         # (iceoryx2's default would swallow Ctrl-C and SIGTERM); with handling
         # disabled Python raises KeyboardInterrupt as usual.
@@ -65,10 +89,10 @@ class RadioFrameSubscriber:
         )
         name = iox2.ServiceName.new(self.service_name)
         try:
-            frames_service = (
+            samples_service = (
                 self._node.service_builder(name)
-                .publish_subscribe(RadioFramePayload)
-                .user_header(RadioFrameHeader)
+                .publish_subscribe(iox2.Slice[element])
+                .user_header(header_type)
                 .open()
             )
         except iox2.PublishSubscribeOpenError as error:
@@ -80,7 +104,7 @@ class RadioFrameSubscriber:
         except iox2.EventOpenError as error:
             raise ServiceUnavailableError(self.service_name, "event", str(error)) from error
 
-        self._subscriber = frames_service.subscriber_builder().create()
+        self._subscriber = samples_service.subscriber_builder().create()
         self._listener = event_service.listener_builder().create()
         self._waitset = (
             iox2.WaitSetBuilder.new()
@@ -90,7 +114,7 @@ class RadioFrameSubscriber:
         self._guard = self._waitset.attach_notification(self._listener)
         self._closed = False
 
-    def __enter__(self) -> "RadioFrameSubscriber":
+    def __enter__(self) -> "Subscriber[T]":
         return self
 
     def __exit__(
@@ -111,48 +135,59 @@ class RadioFrameSubscriber:
         self._listener.delete()
         self._subscriber.delete()
 
-    def try_receive(self) -> RadioFrame | None:
-        """The oldest pending frame, or `None` if none is pending; never blocks.
+    def try_receive(self) -> T | None:
+        """The oldest pending sample, or `None` if none is pending; never blocks.
 
-        The returned header and array are copies: the shared-memory sample is
-        released before this returns. Raises `RadioFrameError` for a sample that
-        breaks the contract (the sample is released all the same).
+        The returned header and arrays are copies: the shared-memory sample is
+        released before this returns. Raises `ValueError` (`RadioFrameError` for
+        radio frames) for a sample that breaks the contract (the sample is
+        released all the same).
         """
         self._ensure_open()
         sample = self._subscriber.receive()
         if sample is None:
             return None
         try:
-            return _copy_frame(sample)
+            header = self._header_type.from_buffer_copy(sample.user_header().contents)
+            # Element count of the slice as the publisher loaned it. The Slice returned
+            # by sample.payload() cannot be used for this: in iceoryx2 0.10.0 its len()
+            # counts bytes, not elements (upstream issue #1533).
+            size = sample.header.number_of_elements * ctypes.sizeof(self._element)
+            shared = np.ctypeslib.as_array((ctypes.c_uint8 * size).from_address(sample.payload_ptr))
+            decoded = self._decode(header, shared)
+            # Decoded in place, then each array copied out whole (shaped, owning its memory).
+            return type(decoded)(
+                *(v.copy() if isinstance(v, np.ndarray) else v for v in decoded)  # type: ignore[call-arg]
+            )
         finally:
             # Release now instead of whenever the last reference goes away (an
             # exception traceback keeps `sample` alive): a subscriber may borrow
             # only a few samples at once.
             sample.delete()
 
-    def frames(self, timeout_s: float | None = 5.0) -> Iterator[RadioFrame]:
-        """Yield `(header, data)` for every frame, oldest first, as they arrive.
+    def frames(self, timeout_s: float | None = 5.0) -> Iterator[T]:
+        """Yield every sample, oldest first, as they arrive.
 
-        All pending frames are yielded before waiting again. The daemon's queue
-        per subscriber is short and drops the oldest frame when full, so a slow
-        reader keeps seeing recent frames and notices the loss as a gap in
+        All pending samples are yielded before waiting again. The publisher's queue
+        per subscriber is short and drops the oldest sample when full, so a slow
+        reader keeps seeing recent samples and notices the loss as a gap in
         `header.sequence`.
 
-        Raises `TimeoutError` when no frame arrives for `timeout_s` seconds
-        (counted from the start or from the last frame handed out); `None`
+        Raises `TimeoutError` when nothing arrives for `timeout_s` seconds
+        (counted from the start or from the last sample handed out); `None`
         waits forever.
         """
         deadline = _deadline_after(timeout_s)
         while True:
-            frame = self.try_receive()
-            if frame is not None:
-                yield frame
+            received = self.try_receive()
+            if received is not None:
+                yield received
                 deadline = _deadline_after(timeout_s)
                 continue
             remaining_s = None if deadline is None else deadline - time.monotonic()
             if remaining_s is not None and remaining_s <= 0:
                 raise TimeoutError(
-                    f"no radio frame on service '{self.service_name}' within {timeout_s} s"
+                    f"nothing on service '{self.service_name}' within {timeout_s} s"
                 )
             self._wait_for_notification(remaining_s)
 
@@ -172,18 +207,70 @@ class RadioFrameSubscriber:
             raise RuntimeError(f"subscriber of '{self.service_name}' is closed")
 
 
-def _copy_frame(sample: iox2.Sample) -> RadioFrame:
-    header = RadioFrameHeader.from_buffer_copy(sample.user_header().contents)
+def _radio_frame(header: RadioFrameHeader, payload: npt.NDArray[np.uint8]) -> RadioFrame:
     validate_header(header)
-    # Element count of the slice as the publisher loaned it. The Slice returned
-    # by sample.payload() cannot be used for this: in iceoryx2 0.10.0 its len()
-    # counts bytes, not elements (upstream issue #1533).
-    transported_elements = sample.header.number_of_elements
-    if transported_elements != header.number_of_elements:
+    data = payload.view(np.float32)
+    if data.size != header.number_of_elements:
         raise RadioFrameError(
-            f"sample carries {transported_elements} f32 values, but its header says "
+            f"sample carries {data.size} f32 values, but its header says "
             f"number_of_elements = {header.number_of_elements}"
         )
-    cells = (ctypes.c_float * header.number_of_elements).from_address(sample.payload_ptr)
-    data = np.ctypeslib.as_array(cells).reshape(header.shape).copy()
-    return RadioFrame(header=header, data=data)
+    return RadioFrame(header=header, data=data.reshape(header.shape))
+
+
+class RadioFrameSubscriber(Subscriber[RadioFrame]):
+    """`<prefix>/radio_frame`: `RadioFrame(header, data)`, data of shape
+    (n_range, n_elevation, n_azimuth)."""
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX) -> None:
+        super().__init__(prefix, "radio_frame", ctypes.c_float, RadioFrameHeader, _radio_frame)
+
+
+class VoxelGridSubscriber(Subscriber[voxel_grid.VoxelGrid]):
+    """`<prefix>/voxel_grid` (`[outputs.voxel_grid]`): `VoxelGrid(header, data)`, data of
+    shape (n_x, n_y, n_z)."""
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX) -> None:
+        super().__init__(
+            prefix,
+            "voxel_grid",
+            ctypes.c_float,
+            voxel_grid.VoxelGridHeader,
+            lambda header, payload: voxel_grid.voxel_grid(header, payload.view(np.float32)),
+        )
+
+
+class PointsSubscriber(Subscriber[points.Points]):
+    """`<prefix>/points` (`[outputs.points]`): `Points(header, points)`, a structured array
+    of `Point`."""
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX) -> None:
+        super().__init__(prefix, "points", points.Point, points.PointsHeader, points.points)
+
+
+class CirSubscriber(Subscriber[cir.Cirs]):
+    """`<prefix>/cir` (`[outputs.cir]`): `Cirs(header, data)`, complex64 of shape
+    (pairs, n_range)."""
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX) -> None:
+        super().__init__(
+            prefix,
+            "cir",
+            ctypes.c_float,
+            cir.CirHeader,
+            lambda header, payload: cir.cirs(header, payload.view(np.float32)),
+        )
+
+
+class WindowSubscriber(Subscriber[window.Window]):
+    """`<prefix>/window` (`[outputs.window]`), one per keyframe period: `Window(header, data,
+    relative_matrices)`, data of shape (frames, *dims)."""
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX) -> None:
+        super().__init__(
+            prefix,
+            "window",
+            ctypes.c_float,
+            window.WindowHeader,
+            lambda header, payload: window.window(header, payload.view(np.float32)),
+        )

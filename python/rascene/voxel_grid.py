@@ -7,6 +7,7 @@ byte-identical to the `#[repr(C)]` Rust struct (`proto/src/voxel_grid.rs`).
 """
 
 import ctypes
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -85,3 +86,23 @@ def voxel_cube(header: VoxelGridHeader, values: npt.ArrayLike) -> npt.NDArray[np
             f"dims {list(header.shape)} hold {n_x * n_y * n_z}"
         )
     return cube.reshape(n_x, n_y, n_z)
+
+
+class VoxelGrid(NamedTuple):
+    """One voxel grid: its header and its values, shape (n_x, n_y, n_z), indexed [ix, iy, iz]."""
+
+    header: VoxelGridHeader
+    data: npt.NDArray[np.float32]
+
+    # The axes of `data`, in order (the names of `axes()`).
+    AXES = ("x_m", "y_m", "z_m")
+
+    def axes(self) -> dict[str, npt.NDArray[np.float64]]:
+        """The voxel centres along each axis of `data`, m, sensor frame (x right, y boresight,
+        z up)."""
+        return dict(zip(self.AXES, voxel_centres_m(self.header)))
+
+
+def voxel_grid(header: VoxelGridHeader, values: npt.ArrayLike) -> VoxelGrid:
+    """A checked `VoxelGrid` of a header and its payload values (no copy when float32)."""
+    return VoxelGrid(header, voxel_cube(header, values))

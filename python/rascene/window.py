@@ -8,6 +8,7 @@ transform T_r<-i = G_r^-1 G_i. The layout must stay byte-identical to the
 """
 
 import ctypes
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -95,9 +96,44 @@ class WindowHeader(ctypes.Structure):
 
 def window_frames(header: WindowHeader, values: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     """The payload as an array of shape (frames, *dims), oldest keyframe first."""
+    if header.magic != MAGIC or header.version != VERSION:
+        raise ValueError(f"not a window header: magic {header.magic:#x}, version {header.version}")
     if values.size != header.frames * header.elements_per_frame:
         raise ValueError(
             f"{values.size} values, but the header says {header.frames} frames of "
             f"{header.elements_per_frame}"
         )
     return values.reshape((header.frames, *header.dims))
+
+
+class Window(NamedTuple):
+    """One multi-frame window, the seed network's input: the keyframes' values, shape
+    (frames, *dims), oldest first (the last is the reference r), and their relative poses
+    T_r<-i, shape (frames, 4, 4)."""
+
+    header: WindowHeader
+    data: npt.NDArray[np.float32]
+    relative_matrices: npt.NDArray[np.float64]
+
+    @property
+    def axis_names(self) -> tuple[str, str, str, str]:
+        """The axes of `data`, in order: the keyframe, then x, y, z in m (voxel grids) or
+        range in m, elevation and azimuth in deg (radio frames)."""
+        if self.header.content == CONTENT_RADIO_FRAME:
+            return ("keyframe", "range_m", "elevation_deg", "azimuth_deg")
+        return ("keyframe", "x_m", "y_m", "z_m")
+
+    def axes(self) -> dict[str, npt.NDArray[np.float64]]:
+        """The cell centres along each axis of `data` (the keyframe axis: 0 the oldest)."""
+        names = self.axis_names
+        out = {names[0]: np.arange(self.data.shape[0], dtype=np.float64)}
+        for axis, name in enumerate(names[1:]):
+            count = self.data.shape[axis + 1]
+            start, step = self.header.axis_start[axis], self.header.axis_step[axis]
+            out[name] = start + step * np.arange(count, dtype=np.float64)
+        return out
+
+
+def window(header: WindowHeader, values: npt.NDArray[np.float32]) -> Window:
+    """A checked `Window` of a header and its payload values."""
+    return Window(header, window_frames(header, values), header.relative_matrices())

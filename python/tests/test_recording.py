@@ -7,6 +7,7 @@ the real `rascene record` and read the file back.
 """
 
 import ctypes
+import itertools
 import json
 import math
 import os
@@ -29,8 +30,10 @@ from test_live_daemon import Daemon, open_subscriber, point_position_m
 from rascene import (
     POSE_VALID,
     SIMULATED,
+    Points,
     RadioFrameHeader,
     RecordingError,
+    VoxelGrid,
     open_recording,
     radio_frame_cells,
     strongest_cell,
@@ -56,6 +59,7 @@ from rascene.recording import (
     SCHEMA_ENCODING,
     SCHEMA_NAMES,
     Kind,
+    decode,
     parse_schema,
     point_cloud_xyzi,
     radio_frame,
@@ -640,9 +644,13 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveRecording
                 if time.monotonic() - first_frame_at >= STATUS_WAIT_S:
                     break
         with StatusSubscriber(prefix) as status_subscriber:
-            live_recording = LiveRecording(
-                prefix, live_recording.path, status_subscriber.latest(timeout_s=3.0)
-            )
+            # The first one is the last published (history 1), up to a second old: wait for
+            # one that counts a full second of frames.
+            figures = status_subscriber.latest(timeout_s=3.0)
+            deadline = time.monotonic() + 5.0
+            while figures.frames_published < 10 and time.monotonic() < deadline:
+                figures = status_subscriber.latest(timeout_s=3.0)
+            live_recording = LiveRecording(prefix, live_recording.path, figures)
         record(daemon, prefix, live_recording.path, "--raw", "--frames", str(RECORDED_FRAMES))
         daemon.interrupt()
         if daemon.process.returncode != 0:
@@ -788,6 +796,39 @@ def test_live_radio_frames_show_the_target(recorded: LiveRecording) -> None:
             assert len(of_kind) >= RECORDED_FRAMES - 2, (kind, of_kind)
             assert of_kind == list(range(of_kind[0], of_kind[0] + len(of_kind))), (kind, of_kind)
             assert set(of_kind) <= set(sequences), (kind, of_kind, sequences)
+
+
+@live
+def test_live_recorded_outputs_decode_as_the_live_subscribers_yield_them(
+    recorded: LiveRecording,
+) -> None:
+    target = expected_target_m()
+    with open_recording(recorded.path) as recording:
+        grids = list(recording.frames("voxel_grid"))
+        clouds = list(recording.frames(Kind.POINTS))
+        frames = list(recording.frames(Kind.RADIO_FRAME))
+        assert len(grids) >= RECORDED_FRAMES - 2 and len(clouds) >= RECORDED_FRAMES - 2
+        assert [f.header.sequence for f in frames] == [
+            int(m.header["sequence"]) for m in recording.messages(kinds=[Kind.RADIO_FRAME])
+        ]
+        for grid in grids:
+            assert isinstance(grid, VoxelGrid) and grid.data.shape == (64, 64, 32)
+            axes = grid.axes()
+            # Beyond the Tx->Rx leakage at the array.
+            x, y, z = np.meshgrid(axes["x_m"], axes["y_m"], axes["z_m"], indexing="ij")
+            beyond = np.where(np.sqrt(x**2 + y**2 + z**2) >= MIN_RANGE_M, grid.data, 0.0)
+            ix, iy, iz = np.unravel_index(int(np.argmax(beyond)), grid.data.shape)
+            peak = np.array([axes["x_m"][ix], axes["y_m"][iy], axes["z_m"][iz]])
+            assert np.all(np.abs(peak - target) <= CLOUD_TOLERANCE_M), (peak, target)
+        for cloud in clouds:
+            assert isinstance(cloud, Points)
+            beyond = cloud.xyz_m()[cloud.points["range_m"] >= MIN_RANGE_M]
+            assert len(beyond) and np.min(np.linalg.norm(beyond - target, axis=1)) <= 0.25
+        (status,) = itertools.islice(recording.messages(kinds=[Kind.STATUS]), 1)
+        with pytest.raises(ValueError, match="no typed sample for kind status"):
+            decode(status)
+        with pytest.raises(ValueError, match="no typed samples for kind raw"):
+            recording.frames(Kind.RAW)
 
 
 @live
