@@ -156,10 +156,10 @@ enum PacingArg {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_logging(cli.log_format);
+    let structured = init_logging(cli.log_format);
     // iceoryx2 logs through its own logger; keep it to errors unless IOX2_LOG_LEVEL says otherwise.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    match run(cli) {
+    match run(cli, structured) {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
             error!("{message}");
@@ -168,7 +168,8 @@ fn main() -> ExitCode {
     }
 }
 
-fn init_logging(format: LogFormat) {
+/// Sets the log up; `true` when its records carry fields (JSON, the journal), not only text.
+fn init_logging(format: LogFormat) -> bool {
     use tracing_subscriber::layer::SubscriberExt;
     use tracing_subscriber::util::SubscriberInitExt;
     let filter = || tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
@@ -179,7 +180,7 @@ fn init_logging(format: LogFormat) {
                     .with(filter())
                     .with(journal.with_syslog_identifier("rascened".into()))
                     .init();
-                return;
+                return true;
             }
             Err(e) => {
                 eprintln!(
@@ -193,16 +194,20 @@ fn init_logging(format: LogFormat) {
     let builder = tracing_subscriber::fmt().with_env_filter(filter()).with_writer(std::io::stderr);
     match format {
         LogFormat::Journald => unreachable!("replaced above"),
-        LogFormat::Json => builder.json().init(),
+        LogFormat::Json => {
+            builder.json().init();
+            return true;
+        }
         // systemd sets JOURNAL_STREAM when stderr is the journal, which stamps every line itself.
         LogFormat::Text if std::env::var_os("JOURNAL_STREAM").is_some() => {
             builder.with_ansi(false).without_time().init()
         }
         LogFormat::Text => builder.with_ansi(std::io::stderr().is_terminal()).init(),
     }
+    false
 }
 
-fn run(cli: Cli) -> Result<(), String> {
+fn run(cli: Cli, structured_log: bool) -> Result<(), String> {
     #[cfg(not(feature = "sim"))]
     if cli.sim {
         return Err(WITHOUT_SIMULATOR.to_string());
@@ -240,6 +245,11 @@ fn run(cli: Cli) -> Result<(), String> {
     // publisher, after the board was set up.
     use rascene_proto::ipc::root::{check_root, configured_root};
     check_root(&configured_root()).map_err(|e| e.to_string())?;
+    // Sensing publishes: one program per prefix, refused before the board is touched.
+    let _claim = match cli.command {
+        None => Some(rascene_proto::ipc::claim_prefix(&config.publish.service_prefix).map_err(|e| e.to_string())?),
+        Some(_) => None,
+    };
     let setup = if cli.sim {
         open_sim_board(&config, &cli)?
     } else {
@@ -281,7 +291,7 @@ fn run(cli: Cli) -> Result<(), String> {
         None => None,
     };
     notify_systemd(&[sd_notify::NotifyState::Ready]);
-    runtime.block_on(supervise(&daemon, &config.publish));
+    runtime.block_on(supervise(&daemon, &config.publish, structured_log));
     drop(control);
     notify_systemd(&[sd_notify::NotifyState::Stopping]);
     daemon.join().map_err(|e| e.to_string())?;
@@ -441,7 +451,41 @@ fn notify_systemd(states: &[sd_notify::NotifyState]) {
 }
 
 /// Prints the status line every second until a signal arrives or the daemon stops by itself.
-async fn supervise(daemon: &Daemon, publish: &rascened::config::PublishConfig) {
+/// The status record with its figures as fields (named as in `DaemonStatus`, MESSAGES.md), for
+/// logs that keep fields (JSON, the journal): a temperature not read yet is null (JSON) or absent.
+fn log_status_fields(s: &DaemonStatus, line: &str) {
+    use rascene_proto::status::{FLAG_CALIBRATED, FLAG_RF_ON, FLAG_SENSING_STOPPED};
+    let temperature_c = (!s.temperature_c.is_nan()).then_some(s.temperature_c);
+    info!(
+        target: "rascened::status",
+        frames_per_s = s.frames_per_s,
+        frames_published = s.frames_published,
+        latency_p50_ms = s.latency_p50_ms,
+        latency_max_ms = s.latency_max_ms,
+        processing_p50_ms = s.processing_p50_ms,
+        processing_max_ms = s.processing_max_ms,
+        dropped_processing_behind = s.dropped_processing_behind,
+        lost_in_sequence = s.lost_in_sequence,
+        publish_errors = s.publish_errors,
+        timeouts = s.timeouts,
+        dma_errors = s.dma_errors,
+        core_errors = s.core_errors,
+        short_transfers = s.short_transfers,
+        missed_interrupts = s.missed_interrupts,
+        dma_resets = s.dma_resets,
+        rf_on = s.flags & FLAG_RF_ON != 0,
+        sensing_stopped = s.flags & FLAG_SENSING_STOPPED != 0,
+        calibrated = s.flags & FLAG_CALIBRATED != 0,
+        temperature_c,
+        payload_accepted_bytes = s.payload_accepted_bytes,
+        payload_sent_bytes = s.payload_sent_bytes,
+        "{line}"
+    );
+}
+
+/// Until a signal or the end: once a second the status (log, systemd, `<prefix>/status`) and
+/// the watchdog. With `structured_log` the status record carries its figures as fields too.
+async fn supervise(daemon: &Daemon, publish: &rascened::config::PublishConfig, structured_log: bool) {
     let prefix = publish.service_prefix.as_str();
     use tokio::signal::unix::{signal, SignalKind};
     let (Ok(mut terminate), Ok(mut interrupt)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt()))
@@ -484,20 +528,23 @@ async fn supervise(daemon: &Daemon, publish: &rascened::config::PublishConfig) {
                 last_mark = snapshot.last_published;
                 daemon.stats().set_frames_per_s(rate);
                 let line = match daemon.payload_status() {
-                    Some((ingest, tx)) => format!("{} | {ingest} | {tx}", snapshot.status_line(rate)),
+                    Some((ingest, tx)) => format!("{} | {ingest}, {tx}", snapshot.status_line(rate)),
                     None => snapshot.status_line(rate),
                 };
-                info!(target: "rascened::status", "{line}");
-                // The watchdog is fed only while frames keep being published: a daemon that
-                // stalls is restarted by systemd (its FPGA watchdog has turned RF off already).
+                let message = control.status().to_message(status_sequence, rascened::stats::unix_time_ns());
+                status_sequence += 1;
+                if structured_log {
+                    log_status_fields(&message, &line);
+                } else {
+                    info!(target: "rascened::status", "{line}");
+                }
                 if let Some(publisher) = &status_publisher {
-                    let now_ns = rascened::stats::unix_time_ns();
-                    let message = control.status().to_message(status_sequence, now_ns);
-                    status_sequence += 1;
                     if let Err(e) = publisher.publish(message, |_, _| ()) {
                         tracing::warn!("{e}");
                     }
                 }
+                // The watchdog is fed only while frames keep being published: a daemon that
+                // stalls is restarted by systemd (its FPGA watchdog has turned RF off already).
                 // Stopped sensing publishes nothing by request; the acquisition thread's
                 // watchdog kicks show it is alive.
                 let paused_alive = snapshot.sensing_paused && snapshot.paused_heartbeats > last_heartbeats;

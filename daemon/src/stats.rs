@@ -254,37 +254,55 @@ impl StatsSnapshot {
         d.timeouts + d.dma_errors + d.core_errors + d.short_transfers
     }
 
-    /// The one-line status, given the frames published since the previous line and its interval.
+    /// The one-line status (the log's once a second, systemd's STATUS=): about 100 characters
+    /// while all is well; a count's causes only once it is not zero. `rascene status` has
+    /// every figure.
     pub fn status_line(&self, frames_per_s: f64) -> String {
         let d = &self.driver;
-        let pose = if self.pose_service {
-            format!(
-                " | poses {} (rejected {}), frames without pose {}",
-                self.poses_accepted, self.poses_rejected, self.frames_without_pose
-            )
-        } else {
-            String::new()
-        };
-        let sensing = if self.sensing_paused { " | sensing stopped (control socket)" } else { "" };
-        format!(
-            "{frames_per_s:.1} frames/s | latency p50 {:.1} ms max {:.1} ms | processing p50 {:.1} ms max {:.1} ms | \
-             dropped {} (processing behind {}, lost {}) | faults {} (timeouts {}, dma {}, core {}, short {}, missed irq {}) | \
-             RF {}{sensing}{pose}",
-            self.latency_p50_us as f64 / 1e3,
-            self.latency_max_us as f64 / 1e3,
-            self.processing_p50_us as f64 / 1e3,
-            self.processing_max_us as f64 / 1e3,
+        let ms = |us: u32| us as f64 / 1e3;
+        let mut line = format!(
+            "{frames_per_s:.1} frames/s | latency {:.1}/{:.1} ms | processing {:.1}/{:.1} ms | drops {}",
+            ms(self.latency_p50_us),
+            ms(self.latency_max_us),
+            ms(self.processing_p50_us),
+            ms(self.processing_max_us),
             self.dropped_processing_behind + self.lost_in_sequence,
-            self.dropped_processing_behind,
-            self.lost_in_sequence,
-            self.faults(),
-            d.timeouts,
-            d.dma_errors,
-            d.core_errors,
-            d.short_transfers,
-            d.missed_interrupts,
-            if self.rf_on { "on" } else { "off" },
-        )
+        );
+        line += &causes(&[("behind", self.dropped_processing_behind), ("lost", self.lost_in_sequence)]);
+        line += &format!(" | faults {}", self.faults());
+        line += &causes(&[
+            ("timeouts", d.timeouts),
+            ("DMA", d.dma_errors),
+            ("core", d.core_errors),
+            ("short", d.short_transfers),
+        ]);
+        if d.missed_interrupts > 0 {
+            line += &format!(" | missed irq {}", d.missed_interrupts);
+        }
+        if self.publish_errors > 0 {
+            line += &format!(" | publish errors {}", self.publish_errors);
+        }
+        line += if self.rf_on { " | RF on" } else { " | RF off" };
+        if self.sensing_paused {
+            line += " | sensing stopped (control socket)";
+        }
+        if self.pose_service {
+            line += &format!(" | poses {}", self.poses_accepted);
+            line += &causes(&[("rejected", self.poses_rejected)]);
+            if self.frames_without_pose > 0 {
+                line += &format!(", {} frames without", self.frames_without_pose);
+            }
+        }
+        line
+    }
+}
+
+/// ` (3 DMA, 1 core)`: the counts that are not zero, or nothing when all are.
+pub(crate) fn causes(counts: &[(&str, u64)]) -> String {
+    let named: Vec<String> = counts.iter().filter(|(_, n)| *n > 0).map(|(what, n)| format!("{n} {what}")).collect();
+    match named.is_empty() {
+        true => String::new(),
+        false => format!(" ({})", named.join(", ")),
     }
 }
 
@@ -316,5 +334,30 @@ mod tests {
         let rate = last.frames_per_board_s_since(&first).expect("a board-time span");
         assert!((rate - 29.0 / 3.0).abs() < 1e-9, "{rate}");
         assert_eq!(first.frames_per_board_s_since(&first), None, "no span, no rate");
+    }
+
+    fn healthy() -> StatsSnapshot {
+        let mut s = Stats::default().snapshot();
+        s.rf_on = true;
+        (s.latency_p50_us, s.latency_max_us, s.processing_p50_us, s.processing_max_us) = (19_040, 38_300, 5_400, 9_650);
+        s
+    }
+
+    #[test]
+    fn a_healthy_status_line_is_short_and_names_only_what_is_not_zero() {
+        let line = healthy().status_line(10.0);
+        assert_eq!(line, "10.0 frames/s | latency 19.0/38.3 ms | processing 5.4/9.7 ms | drops 0 | faults 0 | RF on");
+        assert!(line.len() <= 100, "{} characters", line.len());
+
+        let mut troubled = healthy();
+        (troubled.dropped_processing_behind, troubled.lost_in_sequence) = (2, 0);
+        (troubled.driver.dma_errors, troubled.driver.core_errors, troubled.driver.missed_interrupts) = (3, 1, 4);
+        troubled.rf_on = false;
+        let line = troubled.status_line(9.5);
+        assert_eq!(
+            line,
+            "9.5 frames/s | latency 19.0/38.3 ms | processing 5.4/9.7 ms | drops 2 (2 behind) | faults 4 (3 DMA, 1 core) \
+             | missed irq 4 | RF off"
+        );
     }
 }

@@ -55,7 +55,9 @@ pub mod qos {
     /// 400 ms of frames a subscriber may fall behind before it loses the oldest.
     pub const SUBSCRIBER_MAX_BUFFER_SIZE: usize = 4;
     pub const MAX_SUBSCRIBERS: usize = 8;
-    pub const MAX_PUBLISHERS: usize = 1;
+    /// The daemon's and one relay's (the Zenoh tunnel bridges a service through a publisher
+    /// of its own); a second daemon is kept off by the prefix's claim (`ipc::claim_prefix`).
+    pub const MAX_PUBLISHERS: usize = 2;
     pub const MAX_LISTENERS: usize = 16;
 }
 

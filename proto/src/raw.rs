@@ -39,7 +39,7 @@ pub const RAW_QOS: OutputQos = OutputQos {
     history_size: 1,
     subscriber_max_buffer_size: 4,
     max_subscribers: 4,
-    max_publishers: 1,
+    max_publishers: crate::radio_frame::qos::MAX_PUBLISHERS,
     max_listeners: 4,
 };
 
@@ -48,7 +48,7 @@ pub const CALIBRATION_QOS: OutputQos = OutputQos {
     history_size: 1,
     subscriber_max_buffer_size: 2,
     max_subscribers: 8,
-    max_publishers: 1,
+    max_publishers: crate::radio_frame::qos::MAX_PUBLISHERS,
     max_listeners: 8,
 };
 

@@ -18,7 +18,7 @@ pub const QOS: OutputQos = OutputQos {
     history_size: 1,
     subscriber_max_buffer_size: 2,
     max_subscribers: 4,
-    max_publishers: 1,
+    max_publishers: crate::radio_frame::qos::MAX_PUBLISHERS,
     max_listeners: 4,
 };
 

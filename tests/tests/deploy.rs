@@ -178,6 +178,24 @@ fn the_daemon_notifies_systemd_and_logs_json_when_asked() {
         );
     }
     assert!(lines.iter().any(|l| l.contains("frames/s")), "the status line is logged too: {log}");
+    // ... with its figures as fields, under their DaemonStatus names.
+    let statuses: Vec<serde_json::Value> = lines
+        .iter()
+        .filter(|l| l.contains("\"target\":\"rascened::status\""))
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(statuses.len() >= 2, "a status record a second: {log}");
+    let fields = &statuses.last().unwrap()["fields"];
+    let rate = fields["frames_per_s"].as_f64().unwrap_or(f64::NAN);
+    assert!((rate - 10.0).abs() < 1.0, "frames/s in board time: {fields}");
+    assert!(fields["frames_published"].as_u64().is_some_and(|n| n >= 5), "{fields}");
+    assert!(fields["latency_p50_ms"].as_f64().is_some_and(|ms| ms > 0.0), "{fields}");
+    assert_eq!(
+        (&fields["rf_on"], &fields["dma_errors"]),
+        (&serde_json::json!(true), &serde_json::json!(0)),
+        "{fields}"
+    );
+    assert!(fields["message"].as_str().is_some_and(|m| m.starts_with(&format!("{rate:.1} frames/s"))), "{fields}");
 }
 
 #[test]

@@ -1271,6 +1271,8 @@ pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<Re
     let mode = if options.salvage { ReadMode::Salvage } else { ReadMode::Strict };
     let recording = Recording::open_with(&options.input, mode)?;
     let (channels, read) = recording.native_channels()?;
+    // Standing in for the daemon: refused while one (or another replay) publishes on the prefix.
+    let _claim = rascene_proto::ipc::claim_prefix(&options.prefix)?;
     let publishing = Publishing::new(&options.prefix, &options.qos, Default::default());
     let has = |kind| channels.iter().any(|c| c.kind == kind);
     let mut reprocessor = match &options.reprocess {

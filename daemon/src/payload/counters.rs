@@ -76,29 +76,21 @@ impl IngestSnapshot {
     }
 }
 
-/// The status-line fragment, e.g.
-/// `payload in 1204 (9.8 MB) | refused 3 (oversized 1, malformed 1, rx overflow 1) | conn 1 open, 4 total, 0 errors, 0 refused`.
+/// The status-line fragment, e.g. `payload in 1204 (9.8 MB), refused 3`: what went wrong only
+/// once it did (`rascene status` has every counter).
 impl fmt::Display for IngestSnapshot {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "payload in {} ({:.1} MB) | refused {} (oversized {}, malformed {}, rx overflow {}) | conn {} open, {} total, {} errors, {} refused",
-            self.accepted_packets,
-            self.accepted_bytes as f64 / 1e6,
-            self.refused_packets(),
-            self.refused_oversized,
-            self.refused_malformed,
-            self.refused_rx_overflow,
-            self.connections_open,
-            self.connections_total,
-            self.connection_errors,
-            self.connections_refused,
-        )?;
-        if self.connections_timed_out > 0 {
-            write!(f, ", {} timed out", self.connections_timed_out)?;
-        }
-        if self.replies_lost > 0 {
-            write!(f, ", {} replies lost", self.replies_lost)?;
+        write!(f, "payload in {} ({:.1} MB)", self.accepted_packets, self.accepted_bytes as f64 / 1e6)?;
+        for (what, count) in [
+            ("refused", self.refused_packets()),
+            ("connection errors", self.connection_errors),
+            ("connections refused", self.connections_refused),
+            ("connections timed out", self.connections_timed_out),
+            ("replies lost", self.replies_lost),
+        ] {
+            if count > 0 {
+                write!(f, ", {what} {count}")?;
+            }
         }
         Ok(())
     }
@@ -115,9 +107,7 @@ mod tests {
         IngestCounters::add(&c.refused_oversized, 1);
         IngestCounters::add(&c.refused_rx_overflow, 2);
         let text = c.snapshot().to_string();
-        assert_eq!(
-            text,
-            "payload in 1 (9.8 MB) | refused 3 (oversized 1, malformed 0, rx overflow 2) | conn 0 open, 0 total, 0 errors, 0 refused"
-        );
+        assert_eq!(text, "payload in 1 (9.8 MB), refused 3");
+        assert_eq!(IngestCounters::default().snapshot().to_string(), "payload in 0 (0.0 MB)");
     }
 }

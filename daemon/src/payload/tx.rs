@@ -460,20 +460,17 @@ impl TxScheduler {
     }
 }
 
-/// The status-line fragment, e.g. `sent 1200 (9.7 MB, 46 123 symbols) | dma faults 1 (resent 12)`.
+/// The status-line fragment, e.g. `sent 1200 (9.7 MB), comm DMA faults 1 (resent 12)`: what went
+/// wrong only once it did.
 impl std::fmt::Display for TxSnapshot {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "sent {} ({:.1} MB, {} symbols; {} in {} sensing frames) | comm dma faults {}, sensing frames not aired {} (resent {})",
-            self.packets_sent,
-            self.bytes_sent as f64 / 1e6,
-            self.symbols_sent,
-            self.sensing_packets,
-            self.sensing_frames,
-            self.dma_faults,
-            self.sensing_frames_not_aired,
-            self.packets_resent
-        )
+        write!(f, "sent {} ({:.1} MB)", self.packets_sent, self.bytes_sent as f64 / 1e6)?;
+        if self.dma_faults > 0 {
+            write!(f, ", comm DMA faults {} (resent {})", self.dma_faults, self.packets_resent)?;
+        }
+        if self.sensing_frames_not_aired > 0 {
+            write!(f, ", sensing frames not aired {}", self.sensing_frames_not_aired)?;
+        }
+        Ok(())
     }
 }

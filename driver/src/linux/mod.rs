@@ -8,7 +8,7 @@
 //! |---|---|---|
 //! | UIO device | `<sysfs_uio_root>/uioN/name`, `.../maps/mapM/size` (hex) | the same files |
 //! | UIO registers | `<dev_root>/uioN`, map M mmapped at offset M × page size | a regular file of at least (M × page size + map size) bytes, mmapped; or a Unix-domain stream socket serving map 0 access by access (protocol in [`SocketRegisters`](crate::linux::SocketRegisters)), so that the emulator sees every write |
-//! | UIO interrupt | `<dev_root>/uioN`: 4-byte read = count, 4-byte write 1/0 = enable/disable | `core_irq_node`: a Unix-domain stream socket with the same 4-byte semantics |
+//! | UIO interrupt | `<dev_root>/uioN`: 4-byte read = count, 4-byte write 1/0 = enable/disable; held under an exclusive `flock` (the board's lock: a second program is refused, `BoardInUse`) | `core_irq_node`: a Unix-domain stream socket with the same 4-byte semantics |
 //! | u-dma-buf | `<dev_root>/<name>`, attributes in `<sysfs_udmabuf_roots[i]>/<name>/` | a regular file of `size` bytes, attribute files |
 //! | spidev | `spidev` (`/dev/spidevB.C`), SPI_IOC_MESSAGE | `spidev`: a Unix-domain stream socket (protocol in [`SocketSpiBus`](crate::linux::SocketSpiBus)) |
 
@@ -235,6 +235,11 @@ pub enum LinuxBackendError {
     MapTooSmall { name: String, map: usize, size: usize, needed: usize },
     #[error("{}: {what}", .path.display())]
     WrongNodeKind { path: PathBuf, what: String },
+    #[error(
+        "{}: the board is in use: another program holds it (a running rascened, a bring-up or a \
+         calibration); stop that one first (`systemctl stop rascened`)", .path.display()
+    )]
+    BoardInUse { path: PathBuf },
     #[error("{}: a regular file standing in for a device must hold at least {needed} bytes, it holds {len}", .path.display())]
     EmulationFileTooShort { path: PathBuf, len: u64, needed: u64 },
     #[error("no u-dma-buf named {name}: none of {} has it (found: {})",

@@ -266,6 +266,8 @@ pub struct UioInterrupt {
     channel: File,
     path: PathBuf,
     last_count: Option<u32>,
+    /// The board's lock: an exclusive `flock` on the device node, held while this is open.
+    _board_lock: Option<nix::fcntl::Flock<File>>,
 }
 
 impl UioInterrupt {
@@ -300,7 +302,28 @@ impl UioInterrupt {
                 .open(path)
                 .map_err(|source| LinuxBackendError::io("open the interrupt node", path, source))?
         };
-        Ok(UioInterrupt { channel, path: path.to_path_buf(), last_count: None })
+        // One program drives the board at a time: a second one (a bring-up or a calibration
+        // beside the running daemon, a daemon of another prefix) would reconfigure it under the
+        // first. The lock goes with the last descriptor of this open, however the program ends.
+        // An emulated board's socket is its emulator's to share out.
+        let board_lock = match metadata.file_type().is_socket() {
+            true => None,
+            false => {
+                let shared = channel
+                    .try_clone()
+                    .map_err(|source| LinuxBackendError::io("duplicate the interrupt node", path, source))?;
+                match nix::fcntl::Flock::lock(shared, nix::fcntl::FlockArg::LockExclusiveNonblock) {
+                    Ok(lock) => Some(lock),
+                    Err((_, Errno::EWOULDBLOCK)) => {
+                        return Err(LinuxBackendError::BoardInUse { path: path.to_path_buf() })
+                    }
+                    Err((_, errno)) => {
+                        return Err(LinuxBackendError::io("lock the interrupt node", path, errno.into()))
+                    }
+                }
+            }
+        };
+        Ok(UioInterrupt { channel, path: path.to_path_buf(), last_count: None, _board_lock: board_lock })
     }
 
     pub fn path(&self) -> &Path {

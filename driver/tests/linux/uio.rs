@@ -272,3 +272,17 @@ fn a_regular_file_is_refused_as_an_interrupt_channel() {
     let message = UioInterrupt::open(&missing).err().unwrap().to_string();
     assert!(message.contains("cannot open the interrupt node") && message.contains("uio7"), "{message}");
 }
+
+#[test]
+fn a_board_in_use_is_refused_naming_its_node_and_is_free_again_once_closed() {
+    // A character device of this test's own (a pseudo-terminal) stands in for /dev/uioN.
+    let pty = nix::pty::openpty(None, None).expect("a pseudo-terminal");
+    let node = std::fs::read_link(format!("/proc/self/fd/{}", std::os::fd::AsRawFd::as_raw_fd(&pty.slave))).unwrap();
+    let first = UioInterrupt::open(&node).unwrap();
+    let refused = UioInterrupt::open(&node).err().expect("a second program on a board in use");
+    let said = refused.to_string();
+    assert!(matches!(refused, LinuxBackendError::BoardInUse { .. }), "{said}");
+    assert!(said.starts_with(&node.display().to_string()) && said.contains("the board is in use"), "{said}");
+    drop(first);
+    assert!(UioInterrupt::open(&node).is_ok(), "free again once the first has closed it");
+}

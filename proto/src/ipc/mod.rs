@@ -7,5 +7,8 @@ mod publish;
 pub mod root;
 mod subscribe;
 
-pub use publish::{service_node, setup_error, Loan, PublishError, RadioFramePublisher, SamplePublisher};
+pub use publish::{
+    claim_prefix, service_node, setup_error, Loan, PrefixClaim, PublishError, RadioFramePublisher, SamplePublisher,
+    CLAIM_SERVICE,
+};
 pub use subscribe::{consumer_node, subscribe, subscribe_when_created, when_created, SampleSubscriber, SubscribeError};

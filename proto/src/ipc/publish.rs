@@ -24,6 +24,47 @@ pub enum PublishError {
     Loan { service: String, detail: String },
     #[error("iceoryx2 service {service}: cannot send: {detail}")]
     Send { service: String, detail: String },
+    #[error(
+        "prefix {prefix} is taken: another rascened or rascene replay publishes on it (it holds \
+         {prefix}/{CLAIM_SERVICE}); stop that one, or give this one another prefix"
+    )]
+    PrefixTaken { prefix: String },
+}
+
+/// Service name suffix of a prefix's claim ([`claim_prefix`]): an event service that admits
+/// one notifier, the claiming program's.
+pub const CLAIM_SERVICE: &str = "claim";
+
+/// Held by the one program that publishes on `<prefix>/...` (the daemon, or a replay standing
+/// in for it) for as long as it runs. The services themselves admit a second publisher, a
+/// relay's (the Zenoh tunnel needs a port of its own), so they cannot keep a second daemon
+/// off; the claim does, before it touches the board. Dropped (or its process dead: the next
+/// claimant removes dead nodes first), the prefix is free again.
+pub struct PrefixClaim {
+    // Dropped before its node.
+    _notifier: Notifier<ipc::Service>,
+    _node: Node<ipc::Service>,
+}
+
+/// Claims `prefix`; [`PublishError::PrefixTaken`] while another live program holds it.
+pub fn claim_prefix(prefix: &str) -> Result<PrefixClaim, PublishError> {
+    let service = service_name(prefix, CLAIM_SERVICE);
+    let (node, name) = service_node(&service)?;
+    // A claimant killed with SIGKILL leaves its node, and its notifier, behind.
+    let _ = node.try_cleanup_dead_nodes();
+    let events = node
+        .service_builder(&name)
+        .event()
+        .max_notifiers(1)
+        .open_or_create()
+        .map_err(|e| setup_error(&service, "cannot create the claim's event service", &e))?;
+    let notifier = events.notifier_builder().create().map_err(|e| match e {
+        iceoryx2::port::notifier::NotifierCreateError::ExceedsMaxSupportedNotifiers => {
+            PublishError::PrefixTaken { prefix: prefix.to_string() }
+        }
+        other => setup_error(&service, "cannot create the claim's notifier", &other),
+    })?;
+    Ok(PrefixClaim { _notifier: notifier, _node: node })
 }
 
 /// The [`PublishError::Setup`] of `service`: `what` failed with `error`.
@@ -95,7 +136,9 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + Default + ZeroCopySend + 'sta
             .max_loaned_samples(OutputQos::PUBLISHER_MAX_LOANED_SAMPLES)
             .allocation_strategy(AllocationStrategy::Static)
             .create()
-            .map_err(|e| setup("cannot create the publisher (is another rascened publishing on this prefix?)")(&e))?;
+            .map_err(|e| {
+                setup("cannot create the publisher (are a daemon and two relays publishing on this prefix?)")(&e)
+            })?;
         let events = node
             .service_builder(&name)
             .event()
