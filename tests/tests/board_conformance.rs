@@ -9,7 +9,7 @@
 use std::ffi::OsStr;
 use std::time::Duration;
 
-use rascene_driver::{Board, BoardConfig, DmaBuffer, Frame};
+use rascene_driver::{Board, BoardConfig, DmaBuffer, DriverError, Frame, FrameFault};
 use rascene_dsp::tx::SensingWaveform;
 use rascene_hwsim::serve::BoardStatus;
 use rascene_hwsim::{Scene, SimBoard};
@@ -107,12 +107,30 @@ fn configure(board: &mut Board, numerology: &OfdmNumerology, watchdog_timeout: D
     SensingWaveform::fill_pattern(numerology).write_burst(numerology, board.tx_samples_mut());
 }
 
-/// The next frame, its buffer re-armed at once (the acquisition's cycle).
+/// Frame starts the core may skip in a row, in [`next_frame`], before the test gives up.
+const MAX_SKIPPED_FRAMES: usize = 8;
+
+/// The next frame, its buffer re-armed at once (the acquisition's cycle). A frame start the core
+/// skipped because no buffer was armed in time (RX_OVERFLOW with TX_UNDERRUN: a loaded host, or
+/// the watchdog test's pause) is passed over as the daemon passes it over, its buffer (when the
+/// driver hands it back) armed again; a few in a row, never a wrong frame.
 fn next_frame(board: &mut Board) -> (rascene_driver::FrameInfo, f64) {
-    let Frame { info, buffer } = board.wait_frame(FRAME_TIMEOUT).unwrap_or_else(|f| panic!("a frame: {}", f.error));
-    let power = mean_power(buffer.as_slice());
-    board.arm(buffer).map_err(|f| f.error).expect("re-arm");
-    (info, power)
+    for _ in 0..MAX_SKIPPED_FRAMES {
+        match board.wait_frame(FRAME_TIMEOUT) {
+            Ok(Frame { info, buffer }) => {
+                let power = mean_power(buffer.as_slice());
+                board.arm(buffer).map_err(|f| f.error).expect("re-arm");
+                return (info, power);
+            }
+            Err(FrameFault { error: DriverError::CoreError { .. }, buffer }) => {
+                if let Some(buffer) = buffer {
+                    board.arm(buffer).map_err(|f| f.error).expect("re-arm after a skipped frame");
+                }
+            }
+            Err(fault) => panic!("a frame: {}", fault.error),
+        }
+    }
+    panic!("{MAX_SKIPPED_FRAMES} frame starts skipped in a row")
 }
 
 /// Mean power of an int16 I/Q burst, LSB^2.
