@@ -501,6 +501,14 @@ fn print_figures(status: &DaemonStatus) {
         status.processing_max_ms
     );
     println!(
+        "since start: latency p99 {:.1} ms p99.9 {:.1} ms max {:.1} ms | processing p99 {:.1} ms max {:.1} ms",
+        status.run_latency_p99_ms,
+        status.run_latency_p999_ms,
+        status.run_latency_max_ms,
+        status.run_processing_p99_ms,
+        status.run_processing_max_ms
+    );
+    println!(
         "dropped: processing behind {}, lost in sequence {}, publish errors {}",
         status.dropped_processing_behind, status.lost_in_sequence, status.publish_errors
     );

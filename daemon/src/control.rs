@@ -182,6 +182,18 @@ pub struct StatusReport {
     pub shared_memory_bytes: u64,
     #[serde(default)]
     pub shared_memory: Vec<ServiceMemory>,
+    /// Over every frame since the daemon started (a histogram at constant memory), ms: frame
+    /// start to publish at p99 and p99.9 and its maximum, processing at p99 and its maximum.
+    #[serde(default)]
+    pub run_latency_p99_ms: f64,
+    #[serde(default)]
+    pub run_latency_p999_ms: f64,
+    #[serde(default)]
+    pub run_latency_max_ms: f64,
+    #[serde(default)]
+    pub run_processing_p99_ms: f64,
+    #[serde(default)]
+    pub run_processing_max_ms: f64,
 }
 
 /// The payload stream's counters.
@@ -258,6 +270,11 @@ impl StatusReport {
             payload_sent_bytes: count(|p| p.sent_bytes),
             payload_resent_packets: count(|p| p.resent_packets),
             payload_comm_dma_faults: count(|p| p.comm_dma_faults),
+            run_latency_p99_ms: self.run_latency_p99_ms,
+            run_latency_p999_ms: self.run_latency_p999_ms,
+            run_latency_max_ms: self.run_latency_max_ms,
+            run_processing_p99_ms: self.run_processing_p99_ms,
+            run_processing_max_ms: self.run_processing_max_ms,
             ..DaemonStatus::default()
         }
     }
@@ -294,6 +311,11 @@ impl StatusReport {
             payload: payload.map(|(i, t)| PayloadReport::of(&i, &t)),
             shared_memory_bytes: shared_memory.iter().map(|s| s.bytes).sum(),
             shared_memory,
+            run_latency_p99_ms: s.run_latency.p99_us as f64 / 1e3,
+            run_latency_p999_ms: s.run_latency.p999_us as f64 / 1e3,
+            run_latency_max_ms: s.run_latency.max_us as f64 / 1e3,
+            run_processing_p99_ms: s.run_processing.p99_us as f64 / 1e3,
+            run_processing_max_ms: s.run_processing.max_us as f64 / 1e3,
         }
     }
 }

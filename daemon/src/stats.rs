@@ -4,6 +4,7 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 use std::sync::Mutex;
 
+use hdrhistogram::Histogram;
 use rascene_driver::DriverCounters;
 
 /// Latencies kept for the percentiles of the status line.
@@ -66,6 +67,17 @@ struct LatencyRing {
     filled: usize,
     first_published: Option<PublishMark>,
     last_published: Option<PublishMark>,
+    /// Every frame since the start, at constant memory: its tail percentiles and maximum.
+    run_frame_to_publish_us: Histogram<u64>,
+    run_processing_us: Histogram<u64>,
+}
+
+/// The largest latency a run's histograms resolve, µs (a value above counts as this).
+const RUN_HISTOGRAM_MAX_US: u64 = 60_000_000;
+
+/// 1 µs to a minute at 3 significant digits (0.1 %), allocated once: recording never allocates.
+fn run_histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, RUN_HISTOGRAM_MAX_US, 3).expect("valid histogram bounds")
 }
 
 impl Default for LatencyRing {
@@ -77,6 +89,29 @@ impl Default for LatencyRing {
             filled: 0,
             first_published: None,
             last_published: None,
+            run_frame_to_publish_us: run_histogram(),
+            run_processing_us: run_histogram(),
+        }
+    }
+}
+
+/// The tail of a run's histogram, µs: p99, p99.9 and the maximum (0 before the first frame).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RunTail {
+    pub p99_us: u64,
+    pub p999_us: u64,
+    pub max_us: u64,
+}
+
+impl RunTail {
+    fn of(histogram: &Histogram<u64>) -> RunTail {
+        match histogram.is_empty() {
+            true => RunTail::default(),
+            false => RunTail {
+                p99_us: histogram.value_at_quantile(0.99),
+                p999_us: histogram.value_at_quantile(0.999),
+                max_us: histogram.max(),
+            },
         }
     }
 }
@@ -126,6 +161,9 @@ pub struct StatsSnapshot {
     /// Processing time per frame, µs: median and maximum over the recent window.
     pub processing_p50_us: u32,
     pub processing_max_us: u32,
+    /// Frame start to publish and processing time over every frame since the start.
+    pub run_latency: RunTail,
+    pub run_processing: RunTail,
     /// The first and the latest published frame (none yet: `None`).
     pub first_published: Option<PublishMark>,
     pub last_published: Option<PublishMark>,
@@ -178,6 +216,9 @@ impl Stats {
         let i = ring.next;
         ring.frame_to_publish_us[i] = frame_to_publish_us;
         ring.processing_us[i] = processing_us;
+        // Clamped to the histograms' range (1 µs to a minute), so recording cannot fail.
+        ring.run_frame_to_publish_us.saturating_record(u64::from(frame_to_publish_us).max(1));
+        ring.run_processing_us.saturating_record(u64::from(processing_us).max(1));
         ring.next = (i + 1) % LATENCY_WINDOW;
         ring.filled = (ring.filled + 1).min(LATENCY_WINDOW);
     }
@@ -199,13 +240,15 @@ impl Stats {
     }
 
     pub fn snapshot(&self) -> StatsSnapshot {
-        let (latency, processing, first_published, last_published) = {
+        let (latency, processing, first_published, last_published, run_latency, run_processing) = {
             let ring = self.latencies.lock().unwrap_or_else(|p| p.into_inner());
             (
                 ring.frame_to_publish_us[..ring.filled].to_vec(),
                 ring.processing_us[..ring.filled].to_vec(),
                 ring.first_published,
                 ring.last_published,
+                RunTail::of(&ring.run_frame_to_publish_us),
+                RunTail::of(&ring.run_processing_us),
             )
         };
         let (latency_p50_us, latency_max_us) = median_and_max(latency);
@@ -233,6 +276,8 @@ impl Stats {
             latency_max_us,
             processing_p50_us,
             processing_max_us,
+            run_latency,
+            run_processing,
             first_published,
             last_published,
         }
@@ -334,6 +379,27 @@ mod tests {
         let rate = last.frames_per_board_s_since(&first).expect("a board-time span");
         assert!((rate - 29.0 / 3.0).abs() < 1e-9, "{rate}");
         assert_eq!(first.frames_per_board_s_since(&first), None, "no span, no rate");
+    }
+
+    #[test]
+    fn the_run_s_tail_counts_every_frame_at_constant_memory_while_the_recent_window_moves_on() {
+        let stats = Stats::default();
+        assert_eq!(stats.snapshot().run_latency, RunTail::default(), "no frame, no tail");
+        // 2000 frames, latency 0.05 ms to 100 ms in steps of 0.05 ms; processing a tenth of it.
+        for i in 1..=2000u32 {
+            stats.record_frame(u64::from(i) * 100_000_000, i * 50, i * 5);
+        }
+        let s = stats.snapshot();
+        let within = |got: u64, want: f64| (got as f64 - want).abs() <= want * 1e-3 + 1.0;
+        assert!(within(s.run_latency.p99_us, 99_000.0), "{:?}", s.run_latency);
+        assert!(within(s.run_latency.p999_us, 99_900.0), "{:?}", s.run_latency);
+        assert!(within(s.run_latency.max_us, 100_000.0), "{:?}", s.run_latency);
+        assert!(within(s.run_processing.p99_us, 9_900.0), "{:?}", s.run_processing);
+        // The recent window holds the last 128 frames only: its median is frame 1937's.
+        assert_eq!((s.latency_p50_us, s.latency_max_us), (1937 * 50, 100_000));
+        // A latency beyond the histogram's range counts as its top, not as an error.
+        stats.record_frame(2001 * 100_000_000, u32::MAX, 1);
+        assert!(within(stats.snapshot().run_latency.max_us, RUN_HISTOGRAM_MAX_US as f64));
     }
 
     fn healthy() -> StatsSnapshot {

@@ -13,7 +13,8 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// "RSTA".
 pub const MAGIC: u32 = 0x5253_5441;
-pub const VERSION: u32 = 1;
+/// 2: the run's latency tail (`run_*`) appended.
+pub const VERSION: u32 = 2;
 
 /// Service name suffix; the full name is `<prefix>/status`.
 pub const STATUS_SERVICE: &str = "status";
@@ -41,7 +42,7 @@ pub const QOS: OutputQos = OutputQos {
 
 crate::described_struct! {
     #[type_name("rascene::DaemonStatus")]
-    /// The daemon's figures at one instant. 216 bytes, alignment 8, field order fixed.
+    /// The daemon's figures at one instant. 256 bytes, alignment 8, field order fixed.
     #[repr(C)]
     #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct DaemonStatus {
@@ -84,6 +85,13 @@ crate::described_struct! {
         pub payload_sent_bytes: u64,
         pub payload_resent_packets: u64,
         pub payload_comm_dma_faults: u64,
+        /// Over every frame since the daemon started (a histogram, 0.1 % resolution), ms: frame
+        /// start to publish at p99 and p99.9 and its maximum; processing at p99 and its maximum.
+        pub run_latency_p99_ms: f64,
+        pub run_latency_p999_ms: f64,
+        pub run_latency_max_ms: f64,
+        pub run_processing_p99_ms: f64,
+        pub run_processing_max_ms: f64,
     }
 }
 
@@ -118,6 +126,11 @@ impl Default for DaemonStatus {
             payload_sent_bytes: 0,
             payload_resent_packets: 0,
             payload_comm_dma_faults: 0,
+            run_latency_p99_ms: 0.0,
+            run_latency_p999_ms: 0.0,
+            run_latency_max_ms: 0.0,
+            run_processing_p99_ms: 0.0,
+            run_processing_max_ms: 0.0,
         }
     }
 }
@@ -129,7 +142,7 @@ mod tests {
 
     #[test]
     fn layout_is_pinned() {
-        assert_eq!((size_of::<DaemonStatus>(), align_of::<DaemonStatus>()), (216, 8));
+        assert_eq!((size_of::<DaemonStatus>(), align_of::<DaemonStatus>()), (256, 8));
         assert_eq!(offset_of!(DaemonStatus, sequence), 8);
         assert_eq!(offset_of!(DaemonStatus, frames_per_s), 32);
         assert_eq!(offset_of!(DaemonStatus, dropped_processing_behind), 72);
@@ -138,5 +151,7 @@ mod tests {
         assert_eq!(offset_of!(DaemonStatus, flags), 152);
         assert_eq!(offset_of!(DaemonStatus, payload_accepted_packets), 160);
         assert_eq!(offset_of!(DaemonStatus, payload_comm_dma_faults), 208);
+        assert_eq!(offset_of!(DaemonStatus, run_latency_p99_ms), 216);
+        assert_eq!(offset_of!(DaemonStatus, run_processing_max_ms), 248);
     }
 }

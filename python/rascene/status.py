@@ -1,7 +1,7 @@
 """The daemon's figures once a second on `<prefix>/status` (`proto/src/status.rs`).
 
 Payload: an empty u8 slice; the figures are the user header `DaemonStatus`, byte-identical to
-the `#[repr(C)]` Rust struct (216 bytes, alignment 8). The same figures as `rascene status`.
+the `#[repr(C)]` Rust struct (256 bytes, alignment 8). The same figures as `rascene status`.
 """
 
 import ctypes
@@ -12,7 +12,7 @@ import iceoryx2 as iox2
 from .subscriber import ServiceUnavailableError
 
 MAGIC = 0x52535441  # ASCII "RSTA" as a big-endian u32
-VERSION = 1
+VERSION = 2  # 2: the run's latency tail (run_*) appended
 
 RF_ON = 1 << 0
 RF_REQUESTED = 1 << 1
@@ -63,6 +63,12 @@ class DaemonStatus(ctypes.Structure):
         ("payload_sent_bytes", ctypes.c_uint64),
         ("payload_resent_packets", ctypes.c_uint64),
         ("payload_comm_dma_faults", ctypes.c_uint64),
+        # Over every frame since the daemon started (a histogram, 0.1 % resolution), ms.
+        ("run_latency_p99_ms", ctypes.c_double),
+        ("run_latency_p999_ms", ctypes.c_double),
+        ("run_latency_max_ms", ctypes.c_double),
+        ("run_processing_p99_ms", ctypes.c_double),
+        ("run_processing_max_ms", ctypes.c_double),
     ]
 
     @staticmethod

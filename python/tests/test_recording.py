@@ -971,7 +971,7 @@ def test_live_example_saves_the_recorded_frames_to_numpy(
 @live
 def test_live_status_subscriber_reads_the_daemons_figures(recorded: LiveRecording) -> None:
     status = recorded.status
-    assert (status.magic, status.version) == (0x52535441, 1)
+    assert (status.magic, status.version) == (0x52535441, 2)
     assert abs(status.frames_per_s - 10.0) < 1.0, status.frames_per_s
     assert status.frames_published >= 10
     assert status.flags & (RF_ON | STATUS_SIMULATED) == RF_ON | STATUS_SIMULATED

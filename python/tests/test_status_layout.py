@@ -14,11 +14,13 @@ OFFSETS = {
     "flags": 152,
     "payload_accepted_packets": 160,
     "payload_comm_dma_faults": 208,
+    "run_latency_p99_ms": 216,
+    "run_processing_max_ms": 248,
 }
 
 
 def test_size_alignment_and_offsets() -> None:
-    assert ctypes.sizeof(DaemonStatus) == 216
+    assert ctypes.sizeof(DaemonStatus) == 256
     assert ctypes.alignment(DaemonStatus) == 8
     for name, offset in OFFSETS.items():
         assert getattr(DaemonStatus, name).offset == offset, name

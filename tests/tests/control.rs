@@ -42,11 +42,11 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     let scratch = ScratchDir::new("control");
     let (mut daemon, prefix, socket) = start_sim_with_control(scratch.path(), "control", "");
     wait_until("the control socket", Duration::from_secs(10), || socket.exists());
-    wait_until("a first frames/s figure", Duration::from_secs(10), || status(&socket).frames_per_s > 0.0);
+    // The first second of a cold start may drop a frame (counted); a steady second reads 10.
+    wait_until("10 frames/s", Duration::from_secs(10), || (status(&socket).frames_per_s - 10.0).abs() < 1.0);
     wait_until("the temperature", Duration::from_secs(10), || status(&socket).temperature_c.is_some());
 
     let s = status(&socket);
-    assert!((s.frames_per_s - 10.0).abs() < 1.0, "{s:?}");
     assert!(s.rf_on && s.rf_requested && !s.calibrated && s.payload.is_none(), "{s:?}");
     // The simulated die starts at 45 °C and warms slowly.
     assert!((40.0..60.0).contains(&s.temperature_c.unwrap()), "{s:?}");
