@@ -273,3 +273,20 @@ fn pose_interpolation_and_the_keyframe_window_allocate_nothing() {
     });
     assert_eq!(windows, 0, "allocations in 100 frames of keyframe selection, 20 keyframes and their windows");
 }
+
+#[test]
+fn counting_a_published_frame_allocates_nothing() {
+    // Per frame the processing thread counts the frame: its mark, the recent window and the
+    // run's latency histograms.
+    let stats = rascened::stats::Stats::default();
+    stats.record_frame(1_000_000, 20_000, 5_000);
+    let allocations = allocations_in(|| {
+        for i in 2..=2_000u64 {
+            // Latencies across the histograms' whole range and beyond it.
+            let latency_us = (i * 37_919 % 90_000_000) as u32;
+            stats.record_frame(i * 100_000_000, latency_us, latency_us / 7);
+        }
+    });
+    assert_eq!(allocations, 0, "allocations while counting 1999 frames");
+    assert_eq!(stats.snapshot().frames_published, 2_000);
+}

@@ -160,6 +160,6 @@ fn frames_carry_the_pose_interpolated_at_their_hardware_timestamp() {
 
     // The refused poses were counted, on the status line.
     let log = std::fs::read_to_string(scratch.path().join("rascened.log")).unwrap();
-    let status = log.lines().rfind(|l| l.contains("frames without pose")).expect("a status line with pose counters");
-    assert!(status.contains(&format!("poses {POSES} (rejected 2)")), "{status}");
+    let status = log.lines().rfind(|l| l.contains(" | poses ")).expect("a status line with pose counters");
+    assert!(status.contains(&format!("poses {POSES} (2 rejected)")), "{status}");
 }
