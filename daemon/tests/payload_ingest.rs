@@ -473,7 +473,7 @@ fn idle_connections_are_closed_so_they_cannot_lock_out_other_senders() {
     assert_eq!(&running.take().payload[..], b"through");
     let s = running.ingest().snapshot();
     assert_eq!((s.connections_timed_out, s.connections_refused, s.connection_errors), (2, 1, 0), "{s}");
-    assert!(s.to_string().contains("2 timed out"), "{s}");
+    assert!(s.to_string().contains("connections timed out 2"), "{s}");
 }
 
 #[test]
