@@ -450,7 +450,6 @@ fn notify_systemd(states: &[sd_notify::NotifyState]) {
     }
 }
 
-/// Prints the status line every second until a signal arrives or the daemon stops by itself.
 /// The status record with its figures as fields (named as in `DaemonStatus`, MESSAGES.md), for
 /// logs that keep fields (JSON, the journal): a temperature not read yet is null (JSON) or absent.
 fn log_status_fields(s: &DaemonStatus, line: &str) {
