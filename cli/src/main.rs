@@ -535,6 +535,22 @@ fn print_figures(status: &DaemonStatus) {
         if flag(FLAG_CALIBRATED) { "calibrated" } else { "uncalibrated" },
         if flag(FLAG_SIMULATED) { " | simulated board" } else { "" }
     );
+    let sources: Vec<&str> =
+        CLOCK_SOURCES.iter().filter(|s| status.clock_sources & s.bit != 0).map(|s| s.name).collect();
+    let sources = if sources.is_empty() { "no time daemon seen".to_string() } else { sources.join(", ") };
+    println!(
+        "clock: {} (estimated error {}, {sources}) | board clock {}, jitter {:.1} us, drift {:+.1} ppm, steps {}",
+        if flag(FLAG_CLOCK_SYNCHRONISED) { "synchronised" } else { "NOT synchronised" },
+        if status.clock_est_error_us.is_nan() {
+            "unknown".to_string()
+        } else {
+            format!("{:.0} us", status.clock_est_error_us)
+        },
+        if flag(FLAG_BOARD_CLOCK_SETTLED) { "settled" } else { "settling" },
+        status.board_clock_jitter_us,
+        status.board_clock_drift_ppm,
+        status.board_clock_steps
+    );
 }
 
 /// The latest `<prefix>/status`, for a daemon whose control socket this user cannot reach (or

@@ -43,6 +43,7 @@ use tracing::{info, warn};
 use crate::local_socket::{self, SocketFile};
 use crate::payload::{IngestCounters, IngestSnapshot, TxCounters, TxSnapshot};
 use crate::stats::{ServiceMemory, Stats, StatsSnapshot};
+use crate::system_clock::SystemClockState;
 
 /// The longest request line accepted.
 pub const MAX_REQUEST_BYTES: usize = 4096;
@@ -194,6 +195,22 @@ pub struct StatusReport {
     pub run_processing_p99_ms: f64,
     #[serde(default)]
     pub run_processing_max_ms: f64,
+    /// The system clock's discipline (the kernel's view, and the time daemons seen running).
+    #[serde(default)]
+    pub system_clock: SystemClockState,
+    /// The board-to-system clock mapping.
+    #[serde(default)]
+    pub board_clock: BoardClockReport,
+}
+
+/// The board-to-system clock mapping, for reports.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct BoardClockReport {
+    pub settled: bool,
+    pub jitter_us: f64,
+    pub drift_ppm: f64,
+    pub steps: u64,
+    pub rejected: u64,
 }
 
 /// The payload stream's counters.
@@ -262,7 +279,9 @@ impl StatusReport {
                 | flag(self.calibrated, status::FLAG_CALIBRATED)
                 | flag(p.is_some(), status::FLAG_PAYLOAD)
                 | flag(self.simulated, status::FLAG_SIMULATED)
-                | flag(!self.sensing, status::FLAG_SENSING_STOPPED),
+                | flag(!self.sensing, status::FLAG_SENSING_STOPPED)
+                | flag(self.system_clock.synchronised, status::FLAG_CLOCK_SYNCHRONISED)
+                | flag(self.board_clock.settled, status::FLAG_BOARD_CLOCK_SETTLED),
             payload_accepted_packets: count(|p| p.accepted_packets),
             payload_accepted_bytes: count(|p| p.accepted_bytes),
             payload_refused_packets: count(|p| p.refused_packets),
@@ -275,6 +294,13 @@ impl StatusReport {
             run_latency_max_ms: self.run_latency_max_ms,
             run_processing_p99_ms: self.run_processing_p99_ms,
             run_processing_max_ms: self.run_processing_max_ms,
+            clock_est_error_us: self.system_clock.est_error_us.unwrap_or(f64::NAN),
+            clock_max_error_us: self.system_clock.max_error_us.unwrap_or(f64::NAN),
+            clock_offset_us: self.system_clock.offset_us.unwrap_or(f64::NAN),
+            clock_sources: self.system_clock.sources,
+            board_clock_jitter_us: self.board_clock.jitter_us,
+            board_clock_drift_ppm: self.board_clock.drift_ppm,
+            board_clock_steps: self.board_clock.steps,
             ..DaemonStatus::default()
         }
     }
@@ -316,6 +342,14 @@ impl StatusReport {
             run_latency_max_ms: s.run_latency.max_us as f64 / 1e3,
             run_processing_p99_ms: s.run_processing.p99_us as f64 / 1e3,
             run_processing_max_ms: s.run_processing.max_us as f64 / 1e3,
+            system_clock: s.system_clock,
+            board_clock: BoardClockReport {
+                settled: s.board_clock.settled,
+                jitter_us: s.board_clock.jitter_ns / 1e3,
+                drift_ppm: s.board_clock.drift_ppm,
+                steps: s.board_clock.steps,
+                rejected: s.board_clock.rejected,
+            },
         }
     }
 }

@@ -20,8 +20,8 @@ use std::time::Instant;
 use crossbeam_channel::{bounded, Receiver, Sender, TryRecvError};
 use rascene_driver::{Board, BoardConfig, CommTx, DmaBuffer, FrameInfo};
 use rascene_proto::radio_frame::{
-    FrameStamp, RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_INCOMPLETE, FLAG_PAYLOAD, FLAG_POSE_VALID,
-    FLAG_RF_OFF, FLAG_SIMULATED,
+    FrameStamp, RadioFrameHeader, FLAG_ADC_CLIPPED, FLAG_CALIBRATED, FLAG_CLOCK_UNSETTLED, FLAG_CLOCK_UNSYNCHRONISED,
+    FLAG_INCOMPLETE, FLAG_PAYLOAD, FLAG_POSE_VALID, FLAG_RF_OFF, FLAG_SIMULATED,
 };
 use tracing::{error, info, warn};
 
@@ -35,6 +35,7 @@ use crate::payload::{Ingest, IngestSnapshot, PayloadReceiver, TxCounters, TxSche
 use crate::pose::{PoseConfig, PoseSource, PoseSourceKind, ServicePoseSource};
 use crate::publisher::Publishing;
 use crate::stats::Stats;
+use crate::system_clock::SystemClockState;
 use rascene_dsp::pipeline::Pipeline;
 use rascene_dsp::tx::SensingWaveform;
 use rascene_proto::calibration::CalibrationTable;
@@ -236,6 +237,8 @@ impl Daemon {
         }
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Stats::default());
+        // Before the first frame is stamped; the supervisor reads it again every second.
+        stats.set_system_clock(SystemClockState::read());
         stats.calibrated.store(calibration.is_some(), Ordering::Relaxed);
         let (reload, reloads) = bounded::<CalibrationTable>(1);
         let (free_tx, free_rx) = bounded::<Box<dyn DmaBuffer>>(rx_buffers.len());
@@ -546,6 +549,7 @@ impl Acquisition {
                 }
             }
             stats.set_driver(board.counters());
+            stats.set_board_clock(board.clock_map());
         }
         board.stop();
         give_back(armed_burst.take());
@@ -775,6 +779,12 @@ impl FrameLoop {
                 header.stamp.flags |= FLAG_ADC_CLIPPED;
             }
             header.stamp.flags |= measurement_flags(&info);
+            if !stats.clock_synchronised.load(Ordering::Relaxed) {
+                header.stamp.flags |= FLAG_CLOCK_UNSYNCHRONISED;
+            }
+            if !info.clock_settled {
+                header.stamp.flags |= FLAG_CLOCK_UNSETTLED;
+            }
             if burst.is_some() {
                 header.stamp.flags |= FLAG_PAYLOAD;
             }

@@ -17,4 +17,5 @@ pub mod publisher;
 pub mod realtime;
 pub mod regulatory;
 pub mod stats;
+pub mod system_clock;
 pub mod version;

@@ -453,8 +453,11 @@ fn notify_systemd(states: &[sd_notify::NotifyState]) {
 /// The status record with its figures as fields (named as in `DaemonStatus`, MESSAGES.md), for
 /// logs that keep fields (JSON, the journal): a temperature not read yet is null (JSON) or absent.
 fn log_status_fields(s: &DaemonStatus, line: &str) {
-    use rascene_proto::status::{FLAG_CALIBRATED, FLAG_RF_ON, FLAG_SENSING_STOPPED};
+    use rascene_proto::status::{
+        FLAG_BOARD_CLOCK_SETTLED, FLAG_CALIBRATED, FLAG_CLOCK_SYNCHRONISED, FLAG_RF_ON, FLAG_SENSING_STOPPED,
+    };
     let temperature_c = (!s.temperature_c.is_nan()).then_some(s.temperature_c);
+    let clock_est_error_us = (!s.clock_est_error_us.is_nan()).then_some(s.clock_est_error_us);
     info!(
         target: "rascened::status",
         frames_per_s = s.frames_per_s,
@@ -463,6 +466,9 @@ fn log_status_fields(s: &DaemonStatus, line: &str) {
         latency_max_ms = s.latency_max_ms,
         processing_p50_ms = s.processing_p50_ms,
         processing_max_ms = s.processing_max_ms,
+        run_latency_p99_ms = s.run_latency_p99_ms,
+        run_latency_max_ms = s.run_latency_max_ms,
+        run_processing_max_ms = s.run_processing_max_ms,
         dropped_processing_behind = s.dropped_processing_behind,
         lost_in_sequence = s.lost_in_sequence,
         publish_errors = s.publish_errors,
@@ -476,6 +482,10 @@ fn log_status_fields(s: &DaemonStatus, line: &str) {
         sensing_stopped = s.flags & FLAG_SENSING_STOPPED != 0,
         calibrated = s.flags & FLAG_CALIBRATED != 0,
         temperature_c,
+        clock_synchronised = s.flags & FLAG_CLOCK_SYNCHRONISED != 0,
+        clock_est_error_us,
+        board_clock_settled = s.flags & FLAG_BOARD_CLOCK_SETTLED != 0,
+        board_clock_jitter_us = s.board_clock_jitter_us,
         payload_accepted_bytes = s.payload_accepted_bytes,
         payload_sent_bytes = s.payload_sent_bytes,
         "{line}"
@@ -516,6 +526,7 @@ async fn supervise(daemon: &Daemon, publish: &rascened::config::PublishConfig, s
             _ = terminate.recv() => { info!("SIGTERM: stopping"); break; }
             _ = interrupt.recv() => { info!("SIGINT: stopping"); break; }
             _ = status.tick() => {
+                daemon.stats().set_system_clock(rascened::system_clock::SystemClockState::read());
                 let snapshot = daemon.stats().snapshot();
                 // The first tick counts from the first frame published.
                 let rate = match (last_mark.or(snapshot.first_published), snapshot.last_published) {

@@ -5,7 +5,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 use std::sync::Mutex;
 
 use hdrhistogram::Histogram;
-use rascene_driver::DriverCounters;
+use rascene_driver::{ClockMapSummary, DriverCounters};
+
+use crate::system_clock::SystemClockState;
 
 /// Latencies kept for the percentiles of the status line.
 const LATENCY_WINDOW: usize = 128;
@@ -44,6 +46,11 @@ pub struct Stats {
     /// Sivers die temperature, °C (f64 bits; NaN: not read yet).
     temperature_c_bits: AtomicU64,
     driver: Mutex<DriverCounters>,
+    board_clock: Mutex<ClockMapSummary>,
+    /// The system clock's discipline, read once a second; `clock_synchronised` is its bit for
+    /// the processing thread's frame flags.
+    system_clock: Mutex<SystemClockState>,
+    pub clock_synchronised: AtomicBool,
     latencies: Mutex<LatencyRing>,
     /// What each published service reserves in shared memory (set as publishers are created).
     shared_memory: Mutex<Vec<ServiceMemory>>,
@@ -155,6 +162,8 @@ pub struct StatsSnapshot {
     pub frames_per_s: f64,
     pub temperature_c: Option<f64>,
     pub driver: DriverCounters,
+    pub board_clock: ClockMapSummary,
+    pub system_clock: SystemClockState,
     /// Frame start to publish, µs: median and maximum over the recent window.
     pub latency_p50_us: u32,
     pub latency_max_us: u32,
@@ -190,6 +199,9 @@ impl Default for Stats {
             frames_per_s_bits: AtomicU64::new(0f64.to_bits()),
             temperature_c_bits: AtomicU64::new(f64::NAN.to_bits()),
             driver: Mutex::default(),
+            board_clock: Mutex::default(),
+            system_clock: Mutex::default(),
+            clock_synchronised: AtomicBool::new(false),
             latencies: Mutex::default(),
             shared_memory: Mutex::default(),
         }
@@ -239,6 +251,15 @@ impl Stats {
         *self.driver.lock().unwrap_or_else(|p| p.into_inner()) = counters;
     }
 
+    pub fn set_board_clock(&self, summary: ClockMapSummary) {
+        *self.board_clock.lock().unwrap_or_else(|p| p.into_inner()) = summary;
+    }
+
+    pub fn set_system_clock(&self, state: SystemClockState) {
+        *self.system_clock.lock().unwrap_or_else(|p| p.into_inner()) = state;
+        self.clock_synchronised.store(state.synchronised, Relaxed);
+    }
+
     pub fn snapshot(&self) -> StatsSnapshot {
         let (latency, processing, first_published, last_published, run_latency, run_processing) = {
             let ring = self.latencies.lock().unwrap_or_else(|p| p.into_inner());
@@ -272,6 +293,8 @@ impl Stats {
             frames_per_s: f64::from_bits(self.frames_per_s_bits.load(Relaxed)),
             temperature_c: Some(f64::from_bits(self.temperature_c_bits.load(Relaxed))).filter(|t| t.is_finite()),
             driver: *self.driver.lock().unwrap_or_else(|p| p.into_inner()),
+            board_clock: *self.board_clock.lock().unwrap_or_else(|p| p.into_inner()),
+            system_clock: *self.system_clock.lock().unwrap_or_else(|p| p.into_inner()),
             latency_p50_us,
             latency_max_us,
             processing_p50_us,
@@ -328,6 +351,12 @@ impl StatsSnapshot {
             line += &format!(" | publish errors {}", self.publish_errors);
         }
         line += if self.rf_on { " | RF on" } else { " | RF off" };
+        if !self.system_clock.synchronised {
+            line += " | clock unsynchronised";
+        }
+        if self.board_clock.steps > 0 {
+            line += &format!(" | clock steps {}", self.board_clock.steps);
+        }
         if self.sensing_paused {
             line += " | sensing stopped (control socket)";
         }
@@ -351,10 +380,7 @@ pub(crate) fn causes(counts: &[(&str, u64)]) -> String {
     }
 }
 
-/// CLOCK_REALTIME, ns since the Unix epoch (0 for a clock set before 1970).
-pub fn unix_time_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
-}
+pub use rascene_driver::clock::unix_time_ns;
 
 #[cfg(test)]
 mod tests {
@@ -405,6 +431,7 @@ mod tests {
     fn healthy() -> StatsSnapshot {
         let mut s = Stats::default().snapshot();
         s.rf_on = true;
+        s.system_clock.synchronised = true;
         (s.latency_p50_us, s.latency_max_us, s.processing_p50_us, s.processing_max_us) = (19_040, 38_300, 5_400, 9_650);
         s
     }
@@ -419,11 +446,13 @@ mod tests {
         (troubled.dropped_processing_behind, troubled.lost_in_sequence) = (2, 0);
         (troubled.driver.dma_errors, troubled.driver.core_errors, troubled.driver.missed_interrupts) = (3, 1, 4);
         troubled.rf_on = false;
+        troubled.system_clock.synchronised = false;
+        troubled.board_clock.steps = 1;
         let line = troubled.status_line(9.5);
         assert_eq!(
             line,
             "9.5 frames/s | latency 19.0/38.3 ms | processing 5.4/9.7 ms | drops 2 (2 behind) | faults 4 (3 DMA, 1 core) \
-             | missed irq 4 | RF off"
+             | missed irq 4 | RF off | clock unsynchronised | clock steps 1"
         );
     }
 }

@@ -5,7 +5,7 @@
 //! owning thread unwinds from a panic). Independently, the FPGA turns RF off when the watchdog
 //! is not kicked within its timeout, which covers a hung or killed process.
 
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use rascene_proto::numerology::OfdmNumerology;
 use rascene_proto::regmap::{core, dma};
@@ -13,6 +13,7 @@ use rascene_proto::schedule::{BeamWeights, FrameSchedule};
 use tracing::{debug, info, warn};
 
 use crate::backend::{BoardParts, DmaBuffer, Interrupt, RegisterBlock};
+use crate::clock::{unix_time_ns, BoardClockMap, ClockMapSummary, ClockReading};
 use crate::error::DriverError;
 use crate::sivers::{BeamTable, Sivers};
 
@@ -44,8 +45,11 @@ pub struct FrameInfo {
     pub frame_counter: u64,
     /// Frame start, board clock, ns.
     pub hw_timestamp_ns: u64,
-    /// Frame start, CLOCK_REALTIME, ns (from the board clock and the system clock read together).
+    /// Frame start, CLOCK_REALTIME, ns, through the filtered board-to-system clock mapping
+    /// ([`BoardClockMap`]).
     pub sys_timestamp_ns: u64,
+    /// The mapping was settled when this frame was mapped ([`BoardClockMap::settled`]).
+    pub clock_settled: bool,
     /// I or Q samples at the ADC limits.
     pub clipped_samples: u32,
     /// Interrupts that fired while this one was awaited but were not seen.
@@ -122,6 +126,7 @@ pub struct Board {
     last_frame_counter: u64,
     symbols_per_frame: u32,
     counters: DriverCounters,
+    clock: BoardClockMap,
 }
 
 /// How long the self-clearing DMA reset bit may take before the reset counts as stuck (the IP
@@ -164,6 +169,7 @@ impl Board {
             last_frame_counter: 0,
             symbols_per_frame: 0,
             counters: DriverCounters::default(),
+            clock: BoardClockMap::default(),
         };
         board.core.write32(core::CONTROL, core::CONTROL_SOFT_RESET);
         board.reset_dma()?;
@@ -208,6 +214,11 @@ impl Board {
 
     pub fn counters(&self) -> DriverCounters {
         self.counters
+    }
+
+    /// How the board clock maps onto the system clock.
+    pub fn clock_map(&self) -> ClockMapSummary {
+        self.clock.summary()
     }
 
     /// Bytes of one frame burst in either direction.
@@ -503,10 +514,14 @@ impl Board {
 
         let hw_timestamp_ns = read64(&**c, core::DONE_TIMESTAMP_LO, core::DONE_TIMESTAMP_HI);
         let rf_symbols = c.read32(core::DONE_RF_SYMBOLS).min(self.symbols_per_frame);
-        let board_now_ns = read64(&**c, core::BOARD_TIME_LO, core::BOARD_TIME_HI);
-        let sys_now_ns = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
+        // The system clock on both sides of the read that latches the board clock (LO latches HI).
+        let sys_before_ns = unix_time_ns();
+        let board_low = c.read32(core::BOARD_TIME_LO) as u64;
+        let sys_after_ns = unix_time_ns();
+        let board_ns = board_low | ((c.read32(core::BOARD_TIME_HI) as u64) << 32);
+        self.clock.observe(ClockReading { sys_before_ns, board_ns, sys_after_ns });
+        let sys_timestamp_ns = self.clock.system_ns(hw_timestamp_ns);
         let clipped_samples = c.read32(core::ADC_CLIP_COUNT);
-        let sys_timestamp_ns = sys_now_ns.saturating_sub(board_now_ns.saturating_sub(hw_timestamp_ns));
 
         let mut buffer = self.armed_rx.take().expect("checked armed above");
         if let Err(e) = buffer.sync_for_cpu(0, self.frame_bytes) {
@@ -523,6 +538,7 @@ impl Board {
                 frame_counter,
                 hw_timestamp_ns,
                 sys_timestamp_ns,
+                clock_settled: self.clock.settled(),
                 clipped_samples,
                 missed_interrupts: missed,
                 symbols: self.symbols_per_frame,

@@ -6,6 +6,7 @@
 
 pub mod backend;
 pub mod board;
+pub mod clock;
 pub mod comm;
 pub mod error;
 /// The device's backends: UIO, u-dma-buf and spidev.
@@ -15,6 +16,7 @@ pub mod sivers;
 
 pub use backend::{BoardParts, DmaBuffer, Interrupt, RegisterBlock, SpiBus};
 pub use board::{Board, BoardConfig, BoardIdentity, DriverCounters, Frame, FrameFault, FrameInfo};
+pub use clock::{BoardClockMap, ClockMapSummary, ClockReading};
 pub use comm::{CommCounters, CommParts, CommPoll, CommTx};
 pub use error::DriverError;
 pub use sivers::{BeamTable, Sivers};

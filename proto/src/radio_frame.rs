@@ -28,9 +28,17 @@ pub const FLAG_PAYLOAD: u64 = 1 << 5;
 /// Header bit 6: RF was off for the whole burst (requested off, or the FPGA watchdog turned it
 /// off): the receiver digitised noise only. Not a measurement of the scene.
 pub const FLAG_RF_OFF: u64 = 1 << 6;
+/// Header bit 7: the system clock was not synchronised (no time daemon disciplined it, as the
+/// kernel says) when the frame was stamped: `sys_timestamp_ns` is this host's free-running
+/// clock and does not line up with other hosts' sensors. Still a measurement.
+pub const FLAG_CLOCK_UNSYNCHRONISED: u64 = 1 << 7;
+/// Header bit 8: the board-to-system clock mapping was not settled (fewer than a few frames
+/// since the start, or a step of the system clock suspected or just taken): `sys_timestamp_ns`
+/// may be off by the scheduling delay of one reading, or by the step. Still a measurement.
+pub const FLAG_CLOCK_UNSETTLED: u64 = 1 << 8;
 /// Every flag bit with its name, in bit order: the names recordings' schemas (`RECORDING.md`)
 /// and the Python mirror (`FrameFlags`, upper case) give them.
-pub const FLAG_NAMES: [(u64, &str); 7] = [
+pub const FLAG_NAMES: [(u64, &str); 9] = [
     (FLAG_POSE_VALID, "pose_valid"),
     (FLAG_CALIBRATED, "calibrated"),
     (FLAG_ADC_CLIPPED, "adc_clipped"),
@@ -38,6 +46,8 @@ pub const FLAG_NAMES: [(u64, &str); 7] = [
     (FLAG_SIMULATED, "simulated"),
     (FLAG_PAYLOAD, "payload"),
     (FLAG_RF_OFF, "rf_off"),
+    (FLAG_CLOCK_UNSYNCHRONISED, "clock_unsynchronised"),
+    (FLAG_CLOCK_UNSETTLED, "clock_unsettled"),
 ];
 
 /// The bits that mark a frame that is not a measurement of the scene: a consumer that builds on

@@ -13,8 +13,9 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// "RSTA".
 pub const MAGIC: u32 = 0x5253_5441;
-/// 2: the run's latency tail (`run_*`) appended.
-pub const VERSION: u32 = 2;
+/// 2: the run's latency tail (`run_*`) appended. 3: the clocks (`clock_*`, `board_clock_*`)
+/// appended.
+pub const VERSION: u32 = 3;
 
 /// Service name suffix; the full name is `<prefix>/status`.
 pub const STATUS_SERVICE: &str = "status";
@@ -29,6 +30,38 @@ pub const FLAG_PAYLOAD: u64 = 1 << 3;
 pub const FLAG_SIMULATED: u64 = 1 << 4;
 /// Sensing is stopped on request (`rascene stop-sensing`): no radio frames, by design.
 pub const FLAG_SENSING_STOPPED: u64 = 1 << 5;
+/// The kernel holds the system clock synchronised (a time daemon disciplines it): frames'
+/// `sys_timestamp_ns` can be fused with other sensors' on the same time base.
+pub const FLAG_CLOCK_SYNCHRONISED: u64 = 1 << 6;
+/// The board-to-system clock mapping is settled (enough readings, no step suspected).
+pub const FLAG_BOARD_CLOCK_SETTLED: u64 = 1 << 7;
+
+/// A time daemon that disciplines the system clock, found by its process name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClockSource {
+    /// Its bit in [`DaemonStatus::clock_sources`].
+    pub bit: u64,
+    pub name: &'static str,
+    /// Its `/proc/<pid>/comm` (the kernel keeps 15 characters).
+    pub comm: &'static str,
+}
+
+pub const CLOCK_SOURCE_CHRONYD: u64 = 1 << 0;
+pub const CLOCK_SOURCE_NTPD: u64 = 1 << 1;
+pub const CLOCK_SOURCE_TIMESYNCD: u64 = 1 << 2;
+pub const CLOCK_SOURCE_PTP4L: u64 = 1 << 3;
+pub const CLOCK_SOURCE_PHC2SYS: u64 = 1 << 4;
+pub const CLOCK_SOURCE_TIMEMASTER: u64 = 1 << 5;
+
+/// Every [`ClockSource`] the daemon looks for.
+pub const CLOCK_SOURCES: [ClockSource; 6] = [
+    ClockSource { bit: CLOCK_SOURCE_CHRONYD, name: "chronyd", comm: "chronyd" },
+    ClockSource { bit: CLOCK_SOURCE_NTPD, name: "ntpd", comm: "ntpd" },
+    ClockSource { bit: CLOCK_SOURCE_TIMESYNCD, name: "systemd-timesyncd", comm: "systemd-timesyn" },
+    ClockSource { bit: CLOCK_SOURCE_PTP4L, name: "ptp4l", comm: "ptp4l" },
+    ClockSource { bit: CLOCK_SOURCE_PHC2SYS, name: "phc2sys", comm: "phc2sys" },
+    ClockSource { bit: CLOCK_SOURCE_TIMEMASTER, name: "timemaster", comm: "timemaster" },
+];
 
 /// A late subscriber gets the latest status at once (history 1); a few buffered; monitors,
 /// recorders and viewers.
@@ -42,7 +75,7 @@ pub const QOS: OutputQos = OutputQos {
 
 crate::described_struct! {
     #[type_name("rascene::DaemonStatus")]
-    /// The daemon's figures at one instant. 256 bytes, alignment 8, field order fixed.
+    /// The daemon's figures at one instant. 312 bytes, alignment 8, field order fixed.
     #[repr(C)]
     #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct DaemonStatus {
@@ -92,6 +125,19 @@ crate::described_struct! {
         pub run_latency_max_ms: f64,
         pub run_processing_p99_ms: f64,
         pub run_processing_max_ms: f64,
+        /// The system clock as the kernel disciplines it (see [`FLAG_CLOCK_SYNCHRONISED`]):
+        /// estimated and maximum error, and the offset still being slewed out, µs (NaN:
+        /// unknown).
+        pub clock_est_error_us: f64,
+        pub clock_max_error_us: f64,
+        pub clock_offset_us: f64,
+        /// `CLOCK_SOURCE_*` bits of the time daemons seen running.
+        pub clock_sources: u64,
+        /// The board-to-system clock mapping: RMS of the readings about its fitted line, µs;
+        /// the board clock's rate against the system clock, ppm; system clock steps detected.
+        pub board_clock_jitter_us: f64,
+        pub board_clock_drift_ppm: f64,
+        pub board_clock_steps: u64,
     }
 }
 
@@ -131,6 +177,13 @@ impl Default for DaemonStatus {
             run_latency_max_ms: 0.0,
             run_processing_p99_ms: 0.0,
             run_processing_max_ms: 0.0,
+            clock_est_error_us: f64::NAN,
+            clock_max_error_us: f64::NAN,
+            clock_offset_us: f64::NAN,
+            clock_sources: 0,
+            board_clock_jitter_us: 0.0,
+            board_clock_drift_ppm: 0.0,
+            board_clock_steps: 0,
         }
     }
 }
@@ -142,7 +195,7 @@ mod tests {
 
     #[test]
     fn layout_is_pinned() {
-        assert_eq!((size_of::<DaemonStatus>(), align_of::<DaemonStatus>()), (256, 8));
+        assert_eq!((size_of::<DaemonStatus>(), align_of::<DaemonStatus>()), (312, 8));
         assert_eq!(offset_of!(DaemonStatus, sequence), 8);
         assert_eq!(offset_of!(DaemonStatus, frames_per_s), 32);
         assert_eq!(offset_of!(DaemonStatus, dropped_processing_behind), 72);
@@ -153,5 +206,8 @@ mod tests {
         assert_eq!(offset_of!(DaemonStatus, payload_comm_dma_faults), 208);
         assert_eq!(offset_of!(DaemonStatus, run_latency_p99_ms), 216);
         assert_eq!(offset_of!(DaemonStatus, run_processing_max_ms), 248);
+        assert_eq!(offset_of!(DaemonStatus, clock_est_error_us), 256);
+        assert_eq!(offset_of!(DaemonStatus, clock_sources), 280);
+        assert_eq!(offset_of!(DaemonStatus, board_clock_steps), 304);
     }
 }

@@ -17,6 +17,8 @@ _iox2.set_log_level_from_env_or(_iox2.LogLevel.Error)
 from .radio_frame import (
     ADC_CLIPPED,
     CALIBRATED,
+    CLOCK_UNSETTLED,
+    CLOCK_UNSYNCHRONISED,
     INCOMPLETE,
     NOT_A_MEASUREMENT,
     PAYLOAD,
@@ -73,6 +75,8 @@ __all__ = [
     "window",
     "ADC_CLIPPED",
     "CALIBRATED",
+    "CLOCK_UNSETTLED",
+    "CLOCK_UNSYNCHRONISED",
     "DEFAULT_PREFIX",
     "INCOMPLETE",
     "NOT_A_MEASUREMENT",

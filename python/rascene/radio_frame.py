@@ -27,6 +27,10 @@ class FrameFlags(enum.IntFlag):
     SIMULATED = 1 << 4
     PAYLOAD = 1 << 5
     RF_OFF = 1 << 6
+    # sys_timestamp_ns from a system clock no time daemon disciplined; still a measurement.
+    CLOCK_UNSYNCHRONISED = 1 << 7
+    # the board/system clock mapping was not settled; still a measurement.
+    CLOCK_UNSETTLED = 1 << 8
 
 
 # Plain module-level names for callers that test bits with `header.flags & SIMULATED`.
@@ -37,6 +41,8 @@ INCOMPLETE = FrameFlags.INCOMPLETE
 SIMULATED = FrameFlags.SIMULATED
 PAYLOAD = FrameFlags.PAYLOAD
 RF_OFF = FrameFlags.RF_OFF
+CLOCK_UNSYNCHRONISED = FrameFlags.CLOCK_UNSYNCHRONISED
+CLOCK_UNSETTLED = FrameFlags.CLOCK_UNSETTLED
 # A frame with any of these bits is not a measurement of the scene (RF off for the whole burst
 # or part of it, or samples missing): skip it wherever the scene matters.
 NOT_A_MEASUREMENT = FrameFlags.INCOMPLETE | FrameFlags.RF_OFF

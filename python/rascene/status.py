@@ -1,7 +1,7 @@
 """The daemon's figures once a second on `<prefix>/status` (`proto/src/status.rs`).
 
 Payload: an empty u8 slice; the figures are the user header `DaemonStatus`, byte-identical to
-the `#[repr(C)]` Rust struct (256 bytes, alignment 8). The same figures as `rascene status`.
+the `#[repr(C)]` Rust struct (312 bytes, alignment 8). The same figures as `rascene status`.
 """
 
 import ctypes
@@ -12,7 +12,7 @@ import iceoryx2 as iox2
 from .subscriber import ServiceUnavailableError
 
 MAGIC = 0x52535441  # ASCII "RSTA" as a big-endian u32
-VERSION = 2  # 2: the run's latency tail (run_*) appended
+VERSION = 3  # 2: the run's latency tail (run_*) appended; 3: the clocks
 
 RF_ON = 1 << 0
 RF_REQUESTED = 1 << 1
@@ -20,6 +20,18 @@ CALIBRATED = 1 << 2
 PAYLOAD = 1 << 3
 SIMULATED = 1 << 4
 SENSING_STOPPED = 1 << 5
+CLOCK_SYNCHRONISED = 1 << 6
+BOARD_CLOCK_SETTLED = 1 << 7
+
+# Bits of `DaemonStatus.clock_sources`: the time daemons seen running.
+CLOCK_SOURCES = {
+    "chronyd": 1 << 0,
+    "ntpd": 1 << 1,
+    "systemd-timesyncd": 1 << 2,
+    "ptp4l": 1 << 3,
+    "phc2sys": 1 << 4,
+    "timemaster": 1 << 5,
+}
 
 # QoS of `<prefix>/status` (rascene_proto::status::QOS); subscribers only open it.
 HISTORY_SIZE = 1
@@ -69,6 +81,15 @@ class DaemonStatus(ctypes.Structure):
         ("run_latency_max_ms", ctypes.c_double),
         ("run_processing_p99_ms", ctypes.c_double),
         ("run_processing_max_ms", ctypes.c_double),
+        # The system clock as the kernel disciplines it, µs (NaN: unknown).
+        ("clock_est_error_us", ctypes.c_double),
+        ("clock_max_error_us", ctypes.c_double),
+        ("clock_offset_us", ctypes.c_double),
+        ("clock_sources", ctypes.c_uint64),
+        # The board/system clock mapping.
+        ("board_clock_jitter_us", ctypes.c_double),
+        ("board_clock_drift_ppm", ctypes.c_double),
+        ("board_clock_steps", ctypes.c_uint64),
     ]
 
     @staticmethod

@@ -56,8 +56,10 @@ def test_flag_bits() -> None:
         "SIMULATED",
         "PAYLOAD",
         "RF_OFF",
+        "CLOCK_UNSYNCHRONISED",
+        "CLOCK_UNSETTLED",
     ]
-    assert [int(flag) for flag in FrameFlags] == [1 << bit for bit in range(7)]
+    assert [int(flag) for flag in FrameFlags] == [1 << bit for bit in range(9)]
 
 
 def test_a_frame_with_rf_off_or_incomplete_is_not_a_measurement() -> None:

@@ -66,7 +66,13 @@ from rascene.recording import (
     raw_frame_parts,
     to_ctypes,
 )
-from rascene.status import RF_ON, SIMULATED as STATUS_SIMULATED, DaemonStatus, StatusSubscriber
+from rascene.status import (
+    BOARD_CLOCK_SETTLED,
+    RF_ON,
+    SIMULATED as STATUS_SIMULATED,
+    DaemonStatus,
+    StatusSubscriber,
+)
 from rascene.voxel_grid import MAGIC as VOXEL_GRID_MAGIC
 from rascene.voxel_grid import (
     VoxelGridHeader,
@@ -971,8 +977,11 @@ def test_live_example_saves_the_recorded_frames_to_numpy(
 @live
 def test_live_status_subscriber_reads_the_daemons_figures(recorded: LiveRecording) -> None:
     status = recorded.status
-    assert (status.magic, status.version) == (0x52535441, 2)
+    assert (status.magic, status.version) == (0x52535441, 3)
     assert abs(status.frames_per_s - 10.0) < 1.0, status.frames_per_s
+    # The board clock mapping settles within the first second, without a step.
+    assert status.flags & BOARD_CLOCK_SETTLED and status.board_clock_steps == 0
+    assert 0.0 <= status.board_clock_jitter_us < 1000.0, status.board_clock_jitter_us
     assert status.frames_published >= 10
     assert status.flags & (RF_ON | STATUS_SIMULATED) == RF_ON | STATUS_SIMULATED
     assert 40.0 < status.temperature_c < 60.0

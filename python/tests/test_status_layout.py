@@ -16,11 +16,14 @@ OFFSETS = {
     "payload_comm_dma_faults": 208,
     "run_latency_p99_ms": 216,
     "run_processing_max_ms": 248,
+    "clock_est_error_us": 256,
+    "clock_sources": 280,
+    "board_clock_steps": 304,
 }
 
 
 def test_size_alignment_and_offsets() -> None:
-    assert ctypes.sizeof(DaemonStatus) == 256
+    assert ctypes.sizeof(DaemonStatus) == 312
     assert ctypes.alignment(DaemonStatus) == 8
     for name, offset in OFFSETS.items():
         assert getattr(DaemonStatus, name).offset == offset, name

@@ -57,7 +57,15 @@ fn status_rf_off_and_on_and_refusals_through_the_control_socket() {
     let flags = rascene_proto::status::FLAG_RF_ON
         | rascene_proto::status::FLAG_RF_REQUESTED
         | rascene_proto::status::FLAG_SIMULATED;
-    assert_eq!(message.flags, flags, "{message:?}");
+    // The clock's discipline is the host's; the board clock mapping has settled within the
+    // first second.
+    let clock_synchronised = rascene_proto::status::FLAG_CLOCK_SYNCHRONISED;
+    assert_eq!(
+        message.flags & !clock_synchronised,
+        flags | rascene_proto::status::FLAG_BOARD_CLOCK_SETTLED,
+        "{message:?}"
+    );
+    assert!(message.board_clock_jitter_us < 1_000.0 && message.board_clock_steps == 0, "{message:?}");
     assert!((message.frames_per_s - 10.0).abs() < 1.0 && message.frames_published > 0, "{message:?}");
     assert!((40.0..60.0).contains(&message.temperature_c), "{message:?}");
     let (ok, text, _) = rascene(&socket, &["status"]);

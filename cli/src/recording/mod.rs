@@ -156,11 +156,21 @@ impl NativeKind {
         )
     }
 
-    /// Whether `schema` (a recording's) is this build's schema of the kind: the same JSON value,
-    /// whatever its formatting or key order.
+    /// Whether `schema` (a recording's) reads as this build's schema of the kind: the same header
+    /// and payload layouts (as JSON values, whatever their formatting or key order), and flags
+    /// that this build names alike. A recording made before a flag bit was added names fewer
+    /// (the bit is clear in all its messages): it reads as it is.
     fn has_schema(self, schema: &[u8]) -> bool {
         let ours: serde_json::Value = serde_json::from_str(&self.schema()).expect("our schema is JSON");
-        serde_json::from_slice::<serde_json::Value>(schema).is_ok_and(|theirs| theirs == ours)
+        let Ok(theirs) = serde_json::from_slice::<serde_json::Value>(schema) else { return false };
+        let flags_known = match (theirs.get("flags"), ours.get("flags")) {
+            (None, None) => true,
+            (Some(serde_json::Value::Object(theirs)), Some(serde_json::Value::Object(ours))) => {
+                theirs.iter().all(|(name, bit)| ours.get(name) == Some(bit))
+            }
+            _ => false,
+        };
+        flags_known && theirs.get("header") == ours.get("header") && theirs.get("payload") == ours.get("payload")
     }
 
     fn qos(self) -> OutputQos {
@@ -1047,6 +1057,15 @@ impl Recording {
         let kind = NativeKind::from_schema_name(&schema.name)
             .ok_or_else(|| self.format_error(format!("{}: unknown schema {}", channel.topic, schema.name)))?;
         if !kind.has_schema(&schema.data) {
+            if kind == NativeKind::Status {
+                // The daemon's figures, not data: an older layout is passed over, not refused.
+                tracing::warn!(
+                    "{}: recorded with an older layout of {} (another rascene version); its status messages are skipped",
+                    channel.topic,
+                    schema.name
+                );
+                return Ok(None);
+            }
             return Err(self.format_error(format!(
                 "{} was recorded with another layout of {} than this build's: replay it with the rascene that recorded it",
                 channel.topic, schema.name
@@ -1535,4 +1554,64 @@ pub fn frame_from_service(prefix: &str, timeout: Duration) -> Result<FrameWithPo
         }
     }
     Ok(FrameWithPoints { header, cells, points })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn schema_with(kind: NativeKind, edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+        let mut schema: serde_json::Value = serde_json::from_str(&kind.schema()).unwrap();
+        edit(&mut schema);
+        schema.to_string().into_bytes()
+    }
+
+    #[test]
+    fn a_recording_from_before_a_flag_was_added_reads_but_not_one_whose_bits_differ() {
+        let kind = NativeKind::RadioFrame;
+        assert!(kind.has_schema(kind.schema().as_bytes()));
+        let older = schema_with(kind, |s| {
+            s["flags"].as_object_mut().unwrap().remove("clock_unsettled");
+        });
+        assert!(kind.has_schema(&older), "fewer flags: bits this build names alike");
+        let moved = schema_with(kind, |s| s["flags"]["rf_off"] = 1024.into());
+        assert!(!kind.has_schema(&moved), "a bit under another value");
+        let unknown = schema_with(kind, |s| s["flags"]["from_the_future"] = 4096.into());
+        assert!(!kind.has_schema(&unknown), "a bit this build does not know");
+        let resized = schema_with(kind, |s| s["header"]["size"] = 136.into());
+        assert!(!kind.has_schema(&resized), "another header layout");
+        assert!(!kind.has_schema(b"not json"));
+    }
+
+    #[test]
+    fn an_older_status_layout_is_passed_over_while_other_kinds_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("old.mcap");
+        std::fs::write(&path, b"").unwrap();
+        let recording = Recording { path: path.clone(), mode: ReadMode::Strict, kinds: Default::default() };
+        let channel = |kind: NativeKind, data: Vec<u8>| mcap::Channel {
+            id: 1,
+            topic: format!("rascene/{}", kind.suffix()),
+            schema: Some(std::sync::Arc::new(mcap::Schema {
+                id: 1,
+                name: kind.schema_name().to_string(),
+                encoding: LAYOUT_SCHEMA_ENCODING.into(),
+                data: data.into(),
+            })),
+            message_encoding: NATIVE_MESSAGE_ENCODING.into(),
+            metadata: Default::default(),
+        };
+        // Version 2 ended at byte 256, before the clocks.
+        let status_v2 = schema_with(NativeKind::Status, |s| {
+            s["header"]["size"] = 256.into();
+            let fields = s["header"]["fields"].as_array_mut().unwrap();
+            fields.retain(|f| f["offset"].as_u64().unwrap() < 256);
+        });
+        assert_eq!(recording.check_native_kind(&channel(NativeKind::Status, status_v2)).unwrap(), None);
+        let status = channel(NativeKind::Status, NativeKind::Status.schema().into_bytes());
+        assert_eq!(recording.check_native_kind(&status).unwrap(), Some(NativeKind::Status));
+        let points_resized = schema_with(NativeKind::Points, |s| s["header"]["size"] = 8.into());
+        let error = recording.check_native_kind(&channel(NativeKind::Points, points_resized)).unwrap_err();
+        assert!(error.to_string().contains("another layout"), "{error}");
+    }
 }
