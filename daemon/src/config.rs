@@ -48,6 +48,8 @@ pub struct DaemonConfig {
     pub regulatory: crate::regulatory::RegulatoryConfig,
     /// The control socket of `rascene status` (`[control]`).
     pub control: crate::control::ControlConfig,
+    /// The status figures for Prometheus (`[metrics]`; off by default).
+    pub metrics: crate::metrics::MetricsConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -238,6 +240,7 @@ impl DaemonConfig {
         self.realtime.validate()?;
         self.payload.validate()?;
         self.control.validate()?;
+        self.metrics.validate()?;
         let r = &self.regulatory;
         r.check(&self.numerology, r.tx_power_dbm, r.element_gain_dbi)?;
         if self.linux.rx_buffers.len() < 2 {

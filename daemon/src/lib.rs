@@ -10,6 +10,7 @@ pub mod control;
 pub mod daemon;
 pub mod error;
 pub mod local_socket;
+pub mod metrics;
 pub mod outputs;
 pub mod payload;
 pub mod pose;

@@ -291,7 +291,7 @@ fn run(cli: Cli, structured_log: bool) -> Result<(), String> {
         None => None,
     };
     notify_systemd(&[sd_notify::NotifyState::Ready]);
-    runtime.block_on(supervise(&daemon, &config.publish, structured_log));
+    runtime.block_on(supervise(&daemon, &config.publish, &config.metrics, structured_log));
     drop(control);
     notify_systemd(&[sd_notify::NotifyState::Stopping]);
     daemon.join().map_err(|e| e.to_string())?;
@@ -494,7 +494,12 @@ fn log_status_fields(s: &DaemonStatus, line: &str) {
 
 /// Until a signal or the end: once a second the status (log, systemd, `<prefix>/status`) and
 /// the watchdog. With `structured_log` the status record carries its figures as fields too.
-async fn supervise(daemon: &Daemon, publish: &rascened::config::PublishConfig, structured_log: bool) {
+async fn supervise(
+    daemon: &Daemon,
+    publish: &rascened::config::PublishConfig,
+    metrics: &rascened::metrics::MetricsConfig,
+    structured_log: bool,
+) {
     let prefix = publish.service_prefix.as_str();
     use tokio::signal::unix::{signal, SignalKind};
     let (Ok(mut terminate), Ok(mut interrupt)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt()))
@@ -519,6 +524,7 @@ async fn supervise(daemon: &Daemon, publish: &rascened::config::PublishConfig, s
             None
         }
     };
+    let mut metrics = metrics.textfile.as_deref().map(|path| rascened::metrics::MetricsTextfile::new(path, prefix));
     let mut status_sequence = 0u64;
     let mut last_heartbeats = 0u64;
     loop {
@@ -547,6 +553,9 @@ async fn supervise(daemon: &Daemon, publish: &rascened::config::PublishConfig, s
                     log_status_fields(&message, &line);
                 } else {
                     info!(target: "rascened::status", "{line}");
+                }
+                if let Some(metrics) = metrics.as_mut() {
+                    metrics.write(&message);
                 }
                 if let Some(publisher) = &status_publisher {
                     if let Err(e) = publisher.publish(message, |_, _| ()) {

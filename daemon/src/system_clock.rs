@@ -5,7 +5,9 @@
 //! systemd-timesyncd and linuxptp's phc2sys all maintain: they clear `STA_UNSYNC` while they
 //! hold the clock synchronised and set the estimated and maximum error. It does not name the
 //! source, so the daemon also looks for those programs among the processes it can see
-//! (`/proc/<pid>/comm`; a `/proc` mounted with `hidepid` hides other users' processes).
+//! (`/proc/<pid>/comm`) and for the files they keep while they run (its unit's
+//! `ProtectProc=invisible`, like a `/proc` mounted with `hidepid`, hides other users'
+//! processes; phc2sys and timemaster keep no such file).
 
 use std::path::Path;
 
@@ -30,7 +32,7 @@ impl SystemClockState {
     /// The state now: the kernel's view and the time daemons in `/proc`.
     pub fn read() -> SystemClockState {
         let mut state = kernel_state().unwrap_or_default();
-        state.sources = running_sources(Path::new("/proc"));
+        state.sources = running_sources(Path::new("/proc")) | marked_sources(Path::new("/"));
         state
     }
 
@@ -72,6 +74,15 @@ fn running_sources(proc: &Path) -> u64 {
         .fold(0, |bits, s| bits | s.bit)
 }
 
+/// `CLOCK_SOURCE_*` bits of the time daemons whose marker file exists under `root`.
+fn marked_sources(root: &Path) -> u64 {
+    CLOCK_SOURCES
+        .iter()
+        .filter_map(|s| s.marker.map(|m| (s.bit, m)))
+        .filter(|(_, marker)| root.join(marker.trim_start_matches('/')).exists())
+        .fold(0, |bits, (bit, _)| bits | bit)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -109,6 +120,20 @@ mod tests {
         let state = SystemClockState { sources, ..SystemClockState::default() };
         assert_eq!(state.source_names(), ["chronyd", "systemd-timesyncd", "phc2sys"]);
         assert_eq!(running_sources(&proc.path().join("missing")), 0);
+    }
+
+    #[test]
+    fn the_time_daemons_are_found_by_their_files_where_their_processes_are_hidden() {
+        let root = tempfile::tempdir().unwrap();
+        assert_eq!(marked_sources(root.path()), 0);
+        std::fs::create_dir_all(root.path().join("run/chrony")).unwrap();
+        std::fs::write(root.path().join("run/chrony/chronyd.pid"), "412\n").unwrap();
+        std::fs::create_dir_all(root.path().join("var/run")).unwrap();
+        std::fs::write(root.path().join("var/run/ptp4l"), "").unwrap();
+        assert_eq!(
+            marked_sources(root.path()),
+            rascene_proto::status::CLOCK_SOURCE_CHRONYD | rascene_proto::status::CLOCK_SOURCE_PTP4L
+        );
     }
 
     #[test]

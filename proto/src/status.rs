@@ -44,6 +44,9 @@ pub struct ClockSource {
     pub name: &'static str,
     /// Its `/proc/<pid>/comm` (the kernel keeps 15 characters).
     pub comm: &'static str,
+    /// A file it keeps while it runs, seen where its process is not (the daemon's unit hides
+    /// other users' processes, `ProtectProc=invisible`).
+    pub marker: Option<&'static str>,
 }
 
 pub const CLOCK_SOURCE_CHRONYD: u64 = 1 << 0;
@@ -55,12 +58,24 @@ pub const CLOCK_SOURCE_TIMEMASTER: u64 = 1 << 5;
 
 /// Every [`ClockSource`] the daemon looks for.
 pub const CLOCK_SOURCES: [ClockSource; 6] = [
-    ClockSource { bit: CLOCK_SOURCE_CHRONYD, name: "chronyd", comm: "chronyd" },
-    ClockSource { bit: CLOCK_SOURCE_NTPD, name: "ntpd", comm: "ntpd" },
-    ClockSource { bit: CLOCK_SOURCE_TIMESYNCD, name: "systemd-timesyncd", comm: "systemd-timesyn" },
-    ClockSource { bit: CLOCK_SOURCE_PTP4L, name: "ptp4l", comm: "ptp4l" },
-    ClockSource { bit: CLOCK_SOURCE_PHC2SYS, name: "phc2sys", comm: "phc2sys" },
-    ClockSource { bit: CLOCK_SOURCE_TIMEMASTER, name: "timemaster", comm: "timemaster" },
+    ClockSource {
+        bit: CLOCK_SOURCE_CHRONYD,
+        name: "chronyd",
+        comm: "chronyd",
+        marker: Some("/run/chrony/chronyd.pid"),
+    },
+    ClockSource { bit: CLOCK_SOURCE_NTPD, name: "ntpd", comm: "ntpd", marker: Some("/run/ntpd.pid") },
+    // Touched at each synchronisation (systemd-timesyncd(8)).
+    ClockSource {
+        bit: CLOCK_SOURCE_TIMESYNCD,
+        name: "systemd-timesyncd",
+        comm: "systemd-timesyn",
+        marker: Some("/run/systemd/timesync/synchronized"),
+    },
+    // Its management socket (`uds_address`, default).
+    ClockSource { bit: CLOCK_SOURCE_PTP4L, name: "ptp4l", comm: "ptp4l", marker: Some("/var/run/ptp4l") },
+    ClockSource { bit: CLOCK_SOURCE_PHC2SYS, name: "phc2sys", comm: "phc2sys", marker: None },
+    ClockSource { bit: CLOCK_SOURCE_TIMEMASTER, name: "timemaster", comm: "timemaster", marker: None },
 ];
 
 /// A late subscriber gets the latest status at once (history 1); a few buffered; monitors,

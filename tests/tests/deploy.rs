@@ -56,10 +56,13 @@ fn the_unit_passes_systemd_analyze_verify() {
 }
 
 #[test]
-fn the_unit_keeps_its_systemd_analyze_security_exposure_at_most_2() {
-    // `--threshold` counts tenths: the exit status is 1 above an exposure of 2.0 (the unit's is 1.7).
+fn the_unit_keeps_its_systemd_analyze_security_exposure_at_most_2_1() {
+    // `--threshold` counts tenths: the exit status is 1 above an exposure of 2.1. The unit's is
+    // 2.1: 1.7 and the read-only adjtimex the clock discipline needs, which the analysis counts
+    // three times (@clock and @privileged allowed, no ProtectClock=, 0.2 each) though setting the
+    // clock stays refused (no CAP_SYS_TIME in the bounding set).
     let output = Command::new("systemd-analyze")
-        .args(["security", "--offline=yes", "--threshold=20"])
+        .args(["security", "--offline=yes", "--threshold=21"])
         .arg(deploy("rascened.service"))
         .output()
         .expect("systemd-analyze runs (systemd's tools are part of the CI image)");
@@ -67,7 +70,7 @@ fn the_unit_keeps_its_systemd_analyze_security_exposure_at_most_2() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(
         output.status.success() && table.contains("Overall exposure level"),
-        "systemd-analyze security --threshold=20: {} (an exposure above 2.0?)\n{table}{stderr}",
+        "systemd-analyze security --threshold=21: {} (an exposure above 2.1?)\n{table}{stderr}",
         output.status
     );
     // A lower score must not cost the daemon what it needs on the device.
@@ -77,7 +80,8 @@ fn the_unit_keeps_its_systemd_analyze_security_exposure_at_most_2() {
         "LimitRTPRIO=90",
         "LimitMEMLOCK=infinity",
         "RestrictRealtime=no",
-        "SystemCallFilter=sched_setscheduler sched_setparam sched_setattr sched_setaffinity",
+        "SystemCallFilter=sched_setscheduler sched_setparam sched_setattr sched_setaffinity setrlimit adjtimex",
+        "CapabilityBoundingSet=CAP_SYS_NICE CAP_IPC_LOCK",
         "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6",
         "IPAddressAllow=localhost",
         "ReadWritePaths=/dev/shm",
