@@ -261,6 +261,8 @@ mod tests {
             RawFrameHeader::layout(),
             CalibrationHeader::layout(),
             ConfigHeader::layout(),
+            crate::window::WindowSlot::layout(),
+            crate::window::WindowHeader::layout(),
         ] {
             layout.check_tiles().unwrap();
             assert!(layout.type_name.starts_with("rascene::"), "{}", layout.type_name);

@@ -37,11 +37,12 @@ pub const CONTENT_VOXEL_GRID: u32 = 1;
 /// `content`: each frame of the payload is a radio frame (`<prefix>/radio_frame`'s payload).
 pub const CONTENT_RADIO_FRAME: u32 = 2;
 
+crate::described_struct! {
+#[type_name("rascene::WindowSlot")]
 /// One keyframe of a window. 280 bytes, alignment 8, field order fixed. Offsets 0 to 88 carry
 /// the fields of the radio frame header at its offsets 8 to 96.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(iceoryx2::prelude::ZeroCopySend), type_name("rascene::WindowSlot"))]
+#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct WindowSlot {
     /// The keyframe's radio frame stamp; its pose is G_i, the keyframe's sensor pose in the world frame.
     pub stamp: FrameStamp,
@@ -57,6 +58,7 @@ pub struct WindowSlot {
     /// relative fields hold the identity.
     pub relative_valid: u32,
     pub reserved: u32,
+}
 }
 
 impl Default for WindowSlot {
@@ -76,11 +78,13 @@ impl Default for WindowSlot {
     }
 }
 
+crate::described_struct! {
+#[type_name("rascene::WindowHeader")]
 /// The header of every window. 4640 bytes, alignment 8, field order fixed. Bytes 8..96 are the
-/// reference (newest) keyframe's radio frame fields, at the radio frame header's offsets.
+/// reference (newest) keyframe's radio frame fields, at the radio frame header's offsets. In
+/// the layout tables (recordings' schemas) slot s's fields are named `slots[s].<field>`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(iceoryx2::prelude::ZeroCopySend), type_name("rascene::WindowHeader"))]
+#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct WindowHeader {
     /// [`MAGIC`].
     pub magic: u32,
@@ -114,6 +118,30 @@ pub struct WindowHeader {
     /// `frames` on are [`WindowSlot::default`].
     pub slots: [WindowSlot; MAX_WINDOW_FRAMES],
 }
+}
+
+impl crate::layout::FieldSet for [WindowSlot; MAX_WINDOW_FRAMES] {
+    /// Every slot's fields, named `<name>[s].<field>`: a table names each field once. (The one
+    /// such array is `WindowHeader::slots`, so the names are made for that one name.)
+    fn fields_at(name: &'static str, offset: usize) -> Vec<crate::layout::Field> {
+        use crate::layout::Described;
+        // The names are made once per process and kept (a field's name is `&'static str`).
+        static SLOTS: std::sync::OnceLock<Vec<crate::layout::Field>> = std::sync::OnceLock::new();
+        let slots = SLOTS.get_or_init(|| {
+            let slot = WindowSlot::layout();
+            (0..MAX_WINDOW_FRAMES)
+                .flat_map(|s| {
+                    slot.fields.iter().map(move |f| crate::layout::Field {
+                        name: Box::leak(format!("{name}[{s}].{}", f.name).into_boxed_str()),
+                        offset: s * std::mem::size_of::<WindowSlot>() + f.offset,
+                        ..f.clone()
+                    })
+                })
+                .collect()
+        });
+        slots.iter().map(|f| crate::layout::Field { offset: offset + f.offset, ..f.clone() }).collect()
+    }
+}
 
 impl Default for WindowHeader {
     fn default() -> Self {
@@ -145,6 +173,7 @@ impl WindowHeader {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::layout::Described;
     use crate::radio_frame::RadioFrameHeader;
     use std::mem::{align_of, offset_of, size_of};
 
@@ -190,6 +219,21 @@ mod tests {
         }
         // A slot's radio-frame fields sit as in the radio frame header, 8 bytes earlier.
         assert_eq!(offset_of!(WindowSlot, stamp.position_m) + 8, offset_of!(RadioFrameHeader, stamp.position_m));
+    }
+
+    #[test]
+    fn the_layout_table_names_every_slot_field_once() {
+        let layout = WindowHeader::layout();
+        layout.check_tiles().unwrap();
+        let field = |name: &str| layout.fields.iter().find(|f| f.name == name).map(|f| (f.offset, f.count));
+        assert_eq!(field("sequence"), Some((8, 1)), "the reference's stamp, at the radio frame header's offset");
+        assert_eq!(field("slots[0].sequence"), Some((160, 1)));
+        assert_eq!(field("slots[15].relative_matrix"), Some((160 + 15 * 280 + 144, 16)));
+        assert_eq!(field("slots[15].reserved"), Some((4636, 1)));
+        let mut names: Vec<_> = layout.fields.iter().map(|f| f.name).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), layout.fields.len(), "no name twice");
     }
 
     #[cfg(feature = "ipc")]

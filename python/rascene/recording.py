@@ -33,7 +33,7 @@ from typing import IO, TYPE_CHECKING, Any, NamedTuple, Self, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from . import cir, points, voxel_grid
+from . import cir, points, voxel_grid, window
 from .radio_frame import RadioFrame, RadioFrameHeader, validate_header
 
 if TYPE_CHECKING:
@@ -66,6 +66,7 @@ class Kind(enum.StrEnum):
     VOXEL_GRID = "voxel_grid"
     POINTS = "points"
     CIR = "cir"
+    WINDOW = "window"
     STATUS = "status"
     RAW = "raw"
     CALIBRATION = "calibration"
@@ -77,6 +78,7 @@ SCHEMA_NAMES: dict[Kind, str] = {
     Kind.VOXEL_GRID: "rascene.VoxelGrid",
     Kind.POINTS: "rascene.Points",
     Kind.CIR: "rascene.Cir",
+    Kind.WINDOW: "rascene.Window",
     Kind.STATUS: "rascene.DaemonStatus",
     Kind.RAW: "rascene.RawFrame",
     Kind.CALIBRATION: "rascene.Calibration",
@@ -222,17 +224,34 @@ def parse_schema(data: bytes | str | Mapping[str, Any], *, topic: str = "schema"
 _Struct = TypeVar("_Struct", bound=ctypes.Structure)
 
 
-def to_ctypes(header: np.void, cls: type[_Struct]) -> _Struct:
+def to_ctypes(header: np.void, cls: type[_Struct], prefix: str = "") -> _Struct:
     """A ctypes mirror filled from a schema-built header, field by field by name (so a layout
-    that moved fields still converts). Raises `ValueError` when the header lacks a field of
-    `cls` or an array field has another length."""
+    that moved fields still converts). An array of structs (a window's `slots`) is named
+    element by element in the schema: `slots[0].sequence`, ... Raises `ValueError` when the
+    header lacks a field of `cls` or an array field has another length."""
     names = header.dtype.names or ()
-    missing = [name for name, *_ in cls._fields_ if name not in names]
+
+    def is_struct_array(ctype: Any) -> bool:
+        return issubclass(ctype, ctypes.Array) and issubclass(ctype._type_, ctypes.Structure)
+
+    def present(name: str, ctype: Any) -> bool:
+        if is_struct_array(ctype):
+            return any(n.startswith(f"{prefix}{name}[0].") for n in names)
+        return f"{prefix}{name}" in names
+
+    missing = [name for name, ctype, *_ in cls._fields_ if not present(name, ctype)]
     if missing:
         raise ValueError(f"the header has no field {', '.join(missing)} of {cls.__name__}")
     out = cls()
     for name, ctype, *_ in cls._fields_:
-        value = np.asarray(header[name])
+        if is_struct_array(ctype):
+            elements = [
+                to_ctypes(header, ctype._type_, f"{prefix}{name}[{i}].")
+                for i in range(ctype._length_)
+            ]
+            setattr(out, name, ctype(*elements))
+            continue
+        value = np.asarray(header[f"{prefix}{name}"])
         if issubclass(ctype, ctypes.Array):
             if value.shape != (ctype._length_,):
                 raise ValueError(
@@ -283,11 +302,14 @@ def radio_frame(message: "RecordedMessage") -> RadioFrame:
 
 
 # What `decode` makes of a per-frame message: the type a live subscriber of its service yields.
-Sample = RadioFrame | voxel_grid.VoxelGrid | points.Points | cir.Cirs
+Sample = RadioFrame | voxel_grid.VoxelGrid | points.Points | cir.Cirs | window.Window
+
+# The kinds `decode` and `Recording.frames` give typed samples of.
+TYPED_KINDS = (Kind.RADIO_FRAME, Kind.VOXEL_GRID, Kind.POINTS, Kind.CIR, Kind.WINDOW)
 
 
 def decode(message: "RecordedMessage") -> Sample:
-    """A recorded radio frame, voxel grid, point cloud or CIR as the typed sample a live
+    """A recorded radio frame, voxel grid, point cloud, CIR or window as the typed sample a live
     subscriber of its service yields (`rascene.subscriber`), so that the same code reads both;
     arrays are read-only views of the message. Raises `ValueError` for another kind."""
     if message.kind == Kind.RADIO_FRAME:
@@ -299,9 +321,11 @@ def decode(message: "RecordedMessage") -> Sample:
         return points.points(to_ctypes(message.header, points.PointsHeader), message.payload)
     if message.kind == Kind.CIR:
         return cir.cirs(to_ctypes(message.header, cir.CirHeader), message.payload)
+    if message.kind == Kind.WINDOW:
+        return window.window(to_ctypes(message.header, window.WindowHeader), message.payload)
     raise ValueError(
         f"{message.topic}: no typed sample for kind {message.kind}; accepted: "
-        f"{Kind.RADIO_FRAME}, {Kind.VOXEL_GRID}, {Kind.POINTS}, {Kind.CIR}"
+        + ", ".join(TYPED_KINDS)
     )
 
 
@@ -589,14 +613,12 @@ class Recording:
         return generate()
 
     def frames(self, kind: Kind | str, *, log_time_order: bool = True) -> Iterator[Sample]:
-        """The messages of `kind` (radio_frame, voxel_grid, points or cir), decoded as a live
-        subscriber's `frames()` yields them (`decode`)."""
+        """The messages of `kind` (radio_frame, voxel_grid, points, cir or window), decoded as a
+        live subscriber's `frames()` yields them (`decode`)."""
         kind = Kind(kind)
-        if kind not in (Kind.RADIO_FRAME, Kind.VOXEL_GRID, Kind.POINTS, Kind.CIR):
-            raise ValueError(
-                f"no typed samples for kind {kind}; accepted: {Kind.RADIO_FRAME}, "
-                f"{Kind.VOXEL_GRID}, {Kind.POINTS}, {Kind.CIR}"
-            )
+        if kind not in TYPED_KINDS:
+            accepted = ", ".join(TYPED_KINDS)
+            raise ValueError(f"no typed samples for kind {kind}; accepted: {accepted}")
         return (decode(m) for m in self.messages(kinds=[kind], log_time_order=log_time_order))
 
     def foxglove_messages(

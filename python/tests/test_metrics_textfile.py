@@ -63,7 +63,8 @@ def test_the_textfile_carries_the_status_figures_and_goes_with_the_daemon(tmp_pa
         labels = (("prefix", prefix),)
         # The parser strips a counter's _total suffix from the family's name.
         assert families["rascene_frames_published"][0] == "counter"
-        assert families["rascene_frames_per_second"] == ("gauge", {labels: pytest.approx(10.0, abs=1.0)})
+        rate = families["rascene_frames_per_second"]
+        assert rate == ("gauge", {labels: pytest.approx(10.0, abs=1.0)})
         assert families["rascene_rf_on"][1] == {labels: 1.0}
         assert families["rascene_simulated"][1] == {labels: 1.0}
         faults = families["rascene_board_faults"]

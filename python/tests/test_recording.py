@@ -80,6 +80,7 @@ from rascene.voxel_grid import (
     voxel_cube,
     voxel_grid_service_name,
 )
+from rascene.window import Window
 
 # ---------------------------------------------------------------------------------------------
 # The dtype builder, on a hand-written schema
@@ -567,7 +568,10 @@ CLOUD_MIN_INTENSITY_DB = 20.0
 RECORD_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 20.0
 STATUS_WAIT_S = 1.5
-DAEMON_CONFIG = "[payload]\nenabled = false\n[outputs.raw]\nenabled = true\n"
+# Keyframe windows every 0.5 s: the recorded second holds one to three.
+DAEMON_CONFIG = (
+    "[payload]\nenabled = false\n[outputs.raw]\nenabled = true\n[outputs.window]\nperiod_s = 0.5\n"
+)
 
 
 class RecordedDaemon(Daemon):
@@ -675,6 +679,7 @@ NATIVE_KINDS = [
     Kind.RADIO_FRAME,
     Kind.VOXEL_GRID,
     Kind.POINTS,
+    Kind.WINDOW,
     Kind.STATUS,
     Kind.RAW,
     Kind.CALIBRATION,
@@ -830,6 +835,17 @@ def test_live_recorded_outputs_decode_as_the_live_subscribers_yield_them(
             assert isinstance(cloud, Points)
             beyond = cloud.xyz_m()[cloud.points["range_m"] >= MIN_RANGE_M]
             assert len(beyond) and np.min(np.linalg.norm(beyond - target, axis=1)) <= 0.25
+        # Keyframes every 0.5 s of board time; each keyframe is its frame's voxel grid.
+        windows = list(recording.frames(Kind.WINDOW))
+        assert 1 <= len(windows) <= 3, len(windows)
+        grids_by_sequence = {g.header.sequence: g for g in grids}
+        for window in windows:
+            assert isinstance(window, Window) and window.data.shape[1:] == (64, 64, 32)
+            assert window.data.shape[0] == window.header.frames
+            reference = window.header.slots[window.header.frames - 1].sequence
+            assert window.header.sequence == reference
+            if reference in grids_by_sequence:
+                assert np.array_equal(window.data[-1], grids_by_sequence[reference].data)
         (status,) = itertools.islice(recording.messages(kinds=[Kind.STATUS]), 1)
         with pytest.raises(ValueError, match="no typed sample for kind status"):
             decode(status)

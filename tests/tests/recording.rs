@@ -171,7 +171,8 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     // A grid other than the default: reprocessing must take the recorded configuration.
     std::fs::write(
         &config,
-        "[payload]\nenabled = false\n[outputs.raw]\nenabled = true\n[grid]\nazimuth_step_deg = 2.0\nrange_max_m = 8.0\n",
+        "[payload]\nenabled = false\n[outputs.raw]\nenabled = true\n[outputs.window]\nperiod_s = 0.5\n\
+         [grid]\nazimuth_step_deg = 2.0\nrange_max_m = 8.0\n",
     )
     .unwrap();
     let scene = scratch.path().join("scene.toml");
@@ -214,6 +215,8 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     assert_eq!(count(NativeKind::Calibration), 1, "the calibration in effect (none), once: {channels:?}");
     assert_eq!(count(NativeKind::Config), 1, "the processing configuration, once: {channels:?}");
     assert!(count(NativeKind::VoxelGrid) >= FRAMES - 1 && count(NativeKind::Points) >= FRAMES - 1, "{channels:?}");
+    // A keyframe window every 0.5 s of board time: 15 frames (1.5 s) hold two to four.
+    assert!((2..=4).contains(&count(NativeKind::Window)), "{channels:?}");
     assert_eq!(assert_raw_frames_are_self_contained(&path) as u64, count(NativeKind::Raw));
 
     // The target at 3.0 m, +20 degrees azimuth is in its place in every recorded frame.
@@ -253,6 +256,7 @@ fn a_raw_recording_reprocesses_bit_exactly_and_replays_at_the_recorded_pace() {
     // Replayed as recorded, as fast as possible: identical.
     let (received, _, text) = replay(&path, &["--max-rate"]);
     assert!(text.contains(&format!("/radio_frame: {FRAMES} published")), "{text}");
+    assert!(text.contains(&format!("/window: {} published", count(NativeKind::Window))), "{text}");
     assert_bit_exact("replayed", &received, &recorded, 1);
 }
 

@@ -38,6 +38,7 @@ use rascene_proto::raw::{
 };
 use rascene_proto::status::{DaemonStatus, STATUS_SERVICE};
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
+use rascene_proto::window::{WindowHeader, WINDOW_SERVICE};
 
 pub mod inspect;
 pub mod read;
@@ -64,6 +65,7 @@ pub enum NativeKind {
     VoxelGrid,
     Points,
     Cir,
+    Window,
     Status,
     Raw,
     Calibration,
@@ -71,11 +73,12 @@ pub enum NativeKind {
 }
 
 impl NativeKind {
-    pub const ALL: [NativeKind; 8] = [
+    pub const ALL: [NativeKind; 9] = [
         NativeKind::RadioFrame,
         NativeKind::VoxelGrid,
         NativeKind::Points,
         NativeKind::Cir,
+        NativeKind::Window,
         NativeKind::Status,
         NativeKind::Raw,
         NativeKind::Calibration,
@@ -89,6 +92,7 @@ impl NativeKind {
             NativeKind::VoxelGrid => VOXEL_GRID_SERVICE,
             NativeKind::Points => POINTS_SERVICE,
             NativeKind::Cir => CIR_SERVICE,
+            NativeKind::Window => WINDOW_SERVICE,
             NativeKind::Status => STATUS_SERVICE,
             NativeKind::Raw => RAW_SERVICE,
             NativeKind::Calibration => CALIBRATION_SERVICE,
@@ -102,6 +106,7 @@ impl NativeKind {
             NativeKind::VoxelGrid => "rascene.VoxelGrid",
             NativeKind::Points => "rascene.Points",
             NativeKind::Cir => "rascene.Cir",
+            NativeKind::Window => "rascene.Window",
             NativeKind::Status => "rascene.DaemonStatus",
             NativeKind::Raw => "rascene.RawFrame",
             NativeKind::Calibration => "rascene.Calibration",
@@ -119,6 +124,7 @@ impl NativeKind {
             NativeKind::VoxelGrid => VoxelGridHeader::layout(),
             NativeKind::Points => PointsHeader::layout(),
             NativeKind::Cir => CirHeader::layout(),
+            NativeKind::Window => WindowHeader::layout(),
             NativeKind::Status => DaemonStatus::layout(),
             NativeKind::Raw => RawFrameHeader::layout(),
             NativeKind::Calibration => CalibrationHeader::layout(),
@@ -129,7 +135,7 @@ impl NativeKind {
     /// The schema: the header's layout and the payload's element (a scalar name or a layout).
     pub fn schema(self) -> String {
         let element = match self {
-            NativeKind::RadioFrame | NativeKind::VoxelGrid => serde_json::json!("f32"),
+            NativeKind::RadioFrame | NativeKind::VoxelGrid | NativeKind::Window => serde_json::json!("f32"),
             // Published as interleaved f32; described as what they are, so that the header's
             // `number_of_elements` counts the payload's elements, as for every other kind.
             NativeKind::Cir => serde_json::to_value(complex32_layout()).expect("a layout serialises"),
@@ -152,7 +158,12 @@ impl NativeKind {
     fn has_radio_frame_flags(self) -> bool {
         matches!(
             self,
-            NativeKind::RadioFrame | NativeKind::VoxelGrid | NativeKind::Points | NativeKind::Cir | NativeKind::Raw
+            NativeKind::RadioFrame
+                | NativeKind::VoxelGrid
+                | NativeKind::Points
+                | NativeKind::Cir
+                | NativeKind::Window
+                | NativeKind::Raw
         )
     }
 
@@ -176,6 +187,7 @@ impl NativeKind {
     fn qos(self) -> OutputQos {
         match self {
             NativeKind::Status => rascene_proto::status::QOS,
+            NativeKind::Window => rascene_proto::window::QOS,
             NativeKind::Raw => RAW_QOS,
             NativeKind::Calibration | NativeKind::Config => CALIBRATION_QOS,
             _ => OutputQos::RADIO_FRAME,
@@ -352,6 +364,7 @@ fn open_source(
         NativeKind::VoxelGrid => subscribe::<f32, VoxelGridHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Points => subscribe::<Point, PointsHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Cir => subscribe::<f32, CirHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
+        NativeKind::Window => subscribe::<f32, WindowHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Status => subscribe::<u8, DaemonStatus>(node, prefix, kind, |h| h.sys_timestamp_ns),
         NativeKind::Raw => subscribe::<u8, RawFrameHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Calibration => subscribe::<u8, CalibrationHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
@@ -985,6 +998,7 @@ fn create_sink(
         NativeKind::VoxelGrid => sink::<f32, VoxelGridHeader>(publishing, kind, max_message),
         NativeKind::Points => sink::<Point, PointsHeader>(publishing, kind, max_message),
         NativeKind::Cir => sink::<f32, CirHeader>(publishing, kind, max_message),
+        NativeKind::Window => sink::<f32, WindowHeader>(publishing, kind, max_message),
         NativeKind::Status => sink::<u8, DaemonStatus>(publishing, kind, max_message),
         NativeKind::Raw => sink::<u8, RawFrameHeader>(publishing, kind, max_message),
         NativeKind::Calibration => sink::<u8, CalibrationHeader>(publishing, kind, max_message),
@@ -1304,20 +1318,10 @@ pub fn replay(options: &ReplayOptions, observer: &mut dyn Observer) -> Result<Re
         Some(reprocess) => Some(Reprocessor::new(&publishing, reprocess, &recording)?),
         None => None,
     };
-    // Reprocessing makes the radio frames and their outputs anew, from the raw frames.
-    let replaced = |kind: NativeKind| {
-        reprocessor.is_some()
-            && matches!(
-                kind,
-                NativeKind::RadioFrame
-                    | NativeKind::VoxelGrid
-                    | NativeKind::Points
-                    | NativeKind::Cir
-                    | NativeKind::Raw
-                    | NativeKind::Calibration
-                    | NativeKind::Config
-            )
-    };
+    // Reprocessing makes the radio frames and their outputs (every per-frame kind: those that
+    // carry the radio frame's flags) anew from the raw frames, which it consumes with the
+    // calibration and configuration.
+    let replaced = |kind: NativeKind| reprocessor.is_some() && (kind.has_radio_frame_flags() || kind.is_raw());
     // Per recorded topic: the publisher, and the service it publishes on.
     let mut sinks: HashMap<String, (Box<dyn NativeSink>, String)> = HashMap::new();
     let mut summary =
