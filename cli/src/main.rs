@@ -64,9 +64,10 @@ enum Command {
     StopSensing(ControlTarget),
     /// Start sensing again.
     StartSensing(ControlTarget),
-    /// Record the daemon's services (radio frames, voxel grids, points, CIRs, status; with --raw
-    /// the raw frames and calibration) to an MCAP file with zstd chunks, plus Foxglove channels.
-    /// Stops after --frames or --seconds, or on Ctrl-C; a crash loses at most the last second.
+    /// Record the daemon's services (radio frames, voxel grids, points, CIRs, keyframe windows,
+    /// status; with --raw the raw frames and calibration) to an MCAP file with zstd chunks, plus
+    /// Foxglove channels. Stops after --frames or --seconds, or on Ctrl-C; a crash loses at most
+    /// the last second.
     Record {
         /// The MCAP file to write (refused if it exists, unless --force).
         #[arg(long, short, value_name = "FILE")]
@@ -79,8 +80,8 @@ enum Command {
         /// about 32 MB/s).
         #[arg(long)]
         raw: bool,
-        /// Only these services, comma-separated: radio_frame, voxel_grid, points, cir, status,
-        /// raw, calibration, config (default: all but the raw ones, which --raw adds).
+        /// Only these services, comma-separated: radio_frame, voxel_grid, points, cir, window,
+        /// status, raw, calibration, config (default: all but the raw ones, which --raw adds).
         #[arg(long, value_name = "LIST", value_delimiter = ',', conflicts_with = "raw")]
         topics: Option<Vec<String>>,
         /// Stop after this many radio frames.
