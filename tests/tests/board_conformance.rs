@@ -112,8 +112,10 @@ const MAX_SKIPPED_FRAMES: usize = 8;
 
 /// The next frame, its buffer re-armed at once (the acquisition's cycle). A frame start the core
 /// skipped because no buffer was armed in time (RX_OVERFLOW with TX_UNDERRUN: a loaded host, or
-/// the watchdog test's pause) is passed over as the daemon passes it over, its buffer (when the
-/// driver hands it back) armed again; a few in a row, never a wrong frame.
+/// the watchdog test's pause), and a completion our transfer did not see through (armed in the
+/// middle of a frame, after such a pause: the transfer stays armed for the next frame start), are
+/// passed over as the daemon passes them over, the buffer (when the driver hands it back) armed
+/// again; a few in a row, never a wrong frame.
 fn next_frame(board: &mut Board) -> (rascene_driver::FrameInfo, f64) {
     for _ in 0..MAX_SKIPPED_FRAMES {
         match board.wait_frame(FRAME_TIMEOUT) {
@@ -122,7 +124,7 @@ fn next_frame(board: &mut Board) -> (rascene_driver::FrameInfo, f64) {
                 board.arm(buffer).map_err(|f| f.error).expect("re-arm");
                 return (info, power);
             }
-            Err(FrameFault { error: DriverError::CoreError { .. }, buffer }) => {
+            Err(FrameFault { error: DriverError::CoreError { .. } | DriverError::StaleCompletion { .. }, buffer }) => {
                 if let Some(buffer) = buffer {
                     board.arm(buffer).map_err(|f| f.error).expect("re-arm after a skipped frame");
                 }
