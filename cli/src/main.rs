@@ -1,6 +1,7 @@
 //! `rascene`: talks to a running `rascened` over its control socket (`[control]`,
 //! `daemon/src/control.rs`): its status, and a few safe commands; records its services to MCAP,
-//! replays, inspects and recovers recordings (`cli/src/recording/`, `proto/RECORDING.md`).
+//! replays, inspects and recovers recordings (`cli/src/recording/`, `proto/RECORDING.md`); serves
+//! the live view for Foxglove (`cli/src/viz.rs`).
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -14,6 +15,7 @@ use rascene_cli::recording::{
     self, CalibrationChoice, FramePick, NativeKind, Observer, Progress, ReadMode, RecordOptions, ReplayOptions,
     ReplayRate, Reprocess,
 };
+use rascene_cli::viz::{self, VizOptions};
 use rascene_proto::status::DaemonStatus;
 use rascened::args::integer;
 use rascened::config::DaemonConfig;
@@ -188,6 +190,29 @@ enum Command {
         #[arg(long, value_name = "DB", default_value_t = 40.0, allow_negative_numbers = true)]
         dynamic_range_db: f32,
     },
+    /// The live view: a Foxglove WebSocket server with the detections, the strongest cells, the
+    /// range-azimuth map, the voxel grid, the pose and the status as Foxglove messages (open it
+    /// in the Foxglove app: Open connection, Foxglove WebSocket). Until Ctrl-C.
+    Viz {
+        /// Where the server listens. Anyone who can reach it sees the sensor's data: keep it on
+        /// loopback (the default) and forward it (ssh -L 8765:127.0.0.1:8765), or name an
+        /// address of a network you trust.
+        #[arg(long, value_name = "ADDRESS:PORT", default_value = "127.0.0.1:8765")]
+        listen: std::net::SocketAddr,
+        /// Strongest cells per frame on the cells cloud.
+        #[arg(long, value_name = "N", default_value_t = 512, allow_negative_numbers = true,
+              value_parser = |s: &str| integer::<usize>(s, 0..=1_000_000))]
+        cloud_cells: usize,
+        /// Cells and voxels are shown this far above the noise floor (the voxel grid's median), dB.
+        #[arg(long, value_name = "DB", default_value_t = 15.0, allow_negative_numbers = true)]
+        threshold_db: f32,
+        /// Depth of the colour scales, dB.
+        #[arg(long, value_name = "DB", default_value_t = 40.0, allow_negative_numbers = true)]
+        dynamic_range_db: f32,
+        /// Stop after this many seconds.
+        #[arg(long, value_name = "S", allow_negative_numbers = true)]
+        seconds: Option<f64>,
+    },
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -322,6 +347,40 @@ fn topic_kinds(names: &[String]) -> Result<Vec<NativeKind>, String> {
         .collect()
 }
 
+/// `--seconds` as a duration, or an error naming the accepted range.
+fn seconds_arg(s: f64) -> Result<Duration, String> {
+    Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| format!("--seconds {s}: accepted: more than 0 s"))
+}
+
+fn viz(prefix: &str, command: &Command) -> Result<(), String> {
+    let Command::Viz { listen, cloud_cells, threshold_db, dynamic_range_db, seconds } = command else { unreachable!() };
+    let mut options = VizOptions::new(prefix, *listen);
+    options.cloud_cells = *cloud_cells;
+    options.threshold_db = *threshold_db;
+    options.dynamic_range_db = *dynamic_range_db;
+    options.duration = seconds.map(seconds_arg).transpose()?;
+    let summary = viz::serve(&options, |address| {
+        if !address.ip().is_loopback() {
+            eprintln!("rascene: viz listens on {address}: whoever can reach it sees the sensor's data");
+        }
+        // One line a script can wait for, then the user's instructions.
+        println!("rascene viz: serving {prefix} on ws://{address}");
+        eprintln!("  Foxglove: Open connection > Foxglove WebSocket > ws://{address}; Ctrl-C stops");
+        let _ = std::io::stdout().flush();
+    })
+    .map_err(|e| e.to_string())?;
+    let refused = if summary.refused > 0 {
+        format!(", {} samples refused (header and payload disagree)", summary.refused)
+    } else {
+        String::new()
+    };
+    println!("rascene viz: {} radio frames in {:.1} s{refused}", summary.frames, summary.seconds);
+    Ok(())
+}
+
 fn record(prefix: &str, command: &Command) -> Result<(), String> {
     let Command::Record { output, force, raw, topics, frames, seconds, cloud_cells, quiet } = command else {
         unreachable!()
@@ -332,14 +391,7 @@ fn record(prefix: &str, command: &Command) -> Result<(), String> {
     options.frames = *frames;
     options.cloud_cells = *cloud_cells;
     options.topics = topics.as_deref().map(topic_kinds).transpose()?;
-    if let Some(s) = seconds {
-        options.duration = Some(
-            Duration::try_from_secs_f64(*s)
-                .ok()
-                .filter(|d| !d.is_zero())
-                .ok_or_else(|| format!("--seconds {s}: accepted: more than 0 s"))?,
-        );
-    }
+    options.duration = seconds.map(seconds_arg).transpose()?;
     let summary = recording::record(&options, &mut Terminal::new("recording", *quiet)).map_err(|e| e.to_string())?;
     if summary.interrupted {
         let of = match (frames, seconds) {
@@ -601,6 +653,7 @@ fn main() -> ExitCode {
         Command::Quicklook { .. } => Some(quicklook(&cli.prefix, &cli.command)),
         Command::Info { .. } => Some(info(&cli.command)),
         Command::Recover { .. } => Some(recover(&cli.command)),
+        Command::Viz { .. } => Some(viz(&cli.prefix, &cli.command)),
         _ => None,
     };
     if let Some(result) = local {

@@ -151,11 +151,7 @@ fn render(
     register_vendored_font()?;
 
     let range_azimuth = max_over_elevation(&grid, cells);
-    let first_scaled_range = (0..grid.n_range)
-        .find(|&r| grid.range_start_m() + r as f64 * grid.range_step_m >= options.scale_min_range_m as f64)
-        .unwrap_or(0);
-    let largest = range_azimuth[first_scaled_range * grid.n_azimuth..].iter().copied().fold(0.0f32, f32::max);
-    let scale = DbScale { reference: largest as f64, dynamic_range_db: options.dynamic_range_db as f64 };
+    let scale = DbScale::of_range_azimuth(&grid, &range_azimuth, options.dynamic_range_db, options.scale_min_range_m);
     let frame = Frame { header, grid: &grid, range_azimuth: &range_azimuth, points, source, scale };
 
     let (width, height) = (options.width, options.height);
@@ -189,7 +185,7 @@ fn validate(options: &QuicklookOptions) -> Result<(), QuicklookError> {
 }
 
 /// The frame's grid, once the header and the cells agree with each other.
-fn checked_grid(header: &RadioFrameHeader, cells: &[f32]) -> Result<Grid, QuicklookError> {
+pub(crate) fn checked_grid(header: &RadioFrameHeader, cells: &[f32]) -> Result<Grid, QuicklookError> {
     if header.magic != MAGIC || header.version != VERSION {
         return Err(QuicklookError::NotARadioFrame { magic: header.magic, version: header.version });
     }
@@ -213,7 +209,7 @@ fn checked_grid(header: &RadioFrameHeader, cells: &[f32]) -> Result<Grid, Quickl
 }
 
 /// Per (range, azimuth), the largest magnitude over elevation; index `r * n_azimuth + a`.
-fn max_over_elevation(grid: &Grid, cells: &[f32]) -> Vec<f32> {
+pub(crate) fn max_over_elevation(grid: &Grid, cells: &[f32]) -> Vec<f32> {
     let n_azimuth = grid.n_azimuth;
     let mut map = vec![0.0f32; grid.n_range * n_azimuth];
     for (row, range_cells) in map.chunks_exact_mut(n_azimuth).zip(cells.chunks_exact(grid.angles())) {
@@ -228,14 +224,29 @@ fn max_over_elevation(grid: &Grid, cells: &[f32]) -> Vec<f32> {
 
 /// The colour scale: dB relative to a reference magnitude, over the dynamic range below it.
 #[derive(Debug, Clone, Copy)]
-struct DbScale {
-    reference: f64,
-    dynamic_range_db: f64,
+pub(crate) struct DbScale {
+    pub(crate) reference: f64,
+    pub(crate) dynamic_range_db: f64,
 }
 
 impl DbScale {
+    /// The scale of a range-azimuth map ([`max_over_elevation`]): 0 dB at its largest cell at
+    /// `min_range_m` or beyond (the Tx->Rx leakage, nearer, would push every target down).
+    pub(crate) fn of_range_azimuth(
+        grid: &Grid,
+        range_azimuth: &[f32],
+        dynamic_range_db: f32,
+        min_range_m: f32,
+    ) -> Self {
+        let first_scaled_range = (0..grid.n_range)
+            .find(|&r| grid.range_start_m() + r as f64 * grid.range_step_m >= min_range_m as f64)
+            .unwrap_or(0);
+        let largest = range_azimuth[first_scaled_range * grid.n_azimuth..].iter().copied().fold(0.0f32, f32::max);
+        DbScale { reference: largest as f64, dynamic_range_db: dynamic_range_db as f64 }
+    }
+
     /// 0 (`dynamic_range_db` or more below the reference) to 1 (the reference or above).
-    fn level(&self, magnitude: f32) -> f64 {
+    pub(crate) fn level(&self, magnitude: f32) -> f64 {
         let db = 20.0 * (magnitude as f64 / self.reference).log10();
         let level = 1.0 + db / self.dynamic_range_db;
         // 0 / 0 when the frame is all zeros: the bottom of the scale.
@@ -246,11 +257,11 @@ impl DbScale {
         }
     }
 
-    fn colour_at(level: f64) -> RGBColor {
+    pub(crate) fn colour_at(level: f64) -> RGBColor {
         ViridisRGB::get_color(level)
     }
 
-    fn colour(&self, magnitude: f32) -> RGBColor {
+    pub(crate) fn colour(&self, magnitude: f32) -> RGBColor {
         Self::colour_at(self.level(magnitude))
     }
 }

@@ -622,7 +622,8 @@ impl CellCloud {
     }
 }
 
-fn timestamp(unix_ns: u64) -> Timestamp {
+/// A CLOCK_REALTIME instant as a Foxglove timestamp.
+pub(crate) fn timestamp(unix_ns: u64) -> Timestamp {
     Timestamp::new((unix_ns / 1_000_000_000) as u32, (unix_ns % 1_000_000_000) as u32)
 }
 
