@@ -199,6 +199,13 @@ enum Command {
         /// address of a network you trust.
         #[arg(long, value_name = "ADDRESS:PORT", default_value = "127.0.0.1:8765")]
         listen: std::net::SocketAddr,
+        /// Where the page for a browser is served (http://ADDRESS:PORT/): the range-azimuth
+        /// heatmap, the detections from above, the status. Same caution as --listen.
+        #[arg(long, value_name = "ADDRESS:PORT", default_value = "127.0.0.1:8766", conflicts_with = "no_page")]
+        page: std::net::SocketAddr,
+        /// No page, the Foxglove server only.
+        #[arg(long)]
+        no_page: bool,
         /// Strongest cells per frame on the cells cloud.
         #[arg(long, value_name = "N", default_value_t = 512, allow_negative_numbers = true,
               value_parser = |s: &str| integer::<usize>(s, 0..=1_000_000))]
@@ -356,17 +363,26 @@ fn seconds_arg(s: f64) -> Result<Duration, String> {
 }
 
 fn viz(prefix: &str, command: &Command) -> Result<(), String> {
-    let Command::Viz { listen, cloud_cells, threshold_db, dynamic_range_db, seconds } = command else { unreachable!() };
+    let Command::Viz { listen, page, no_page, cloud_cells, threshold_db, dynamic_range_db, seconds } = command else {
+        unreachable!()
+    };
     let mut options = VizOptions::new(prefix, *listen);
+    options.page = (!no_page).then_some(*page);
     options.cloud_cells = *cloud_cells;
     options.threshold_db = *threshold_db;
     options.dynamic_range_db = *dynamic_range_db;
     options.duration = seconds.map(seconds_arg).transpose()?;
-    let summary = viz::serve(&options, |address| {
-        if !address.ip().is_loopback() {
-            eprintln!("rascene: viz listens on {address}: whoever can reach it sees the sensor's data");
+    let summary = viz::serve(&options, |serving| {
+        for address in std::iter::once(serving.foxglove).chain(serving.page) {
+            if !address.ip().is_loopback() {
+                eprintln!("rascene: viz listens on {address}: whoever can reach it sees the sensor's data");
+            }
         }
-        // One line a script can wait for, then the user's instructions.
+        // Lines a script can wait for, then the user's instructions.
+        if let Some(page) = serving.page {
+            println!("rascene viz: page on http://{page}/");
+        }
+        let address = serving.foxglove;
         println!("rascene viz: serving {prefix} on ws://{address}");
         eprintln!("  Foxglove: Open connection > Foxglove WebSocket > ws://{address}; Ctrl-C stops");
         let _ = std::io::stdout().flush();

@@ -171,7 +171,7 @@ def target_m() -> npt.NDArray[np.float64]:
 
 
 class Viz:
-    """`rascene viz --listen 127.0.0.1:0` and the address it serves on."""
+    """`rascene viz --listen 127.0.0.1:0 --page 127.0.0.1:0` and the addresses it serves on."""
 
     def __init__(self, prefix: str, log_dir: Path) -> None:
         assert DAEMON_BIN is not None
@@ -181,11 +181,21 @@ class Viz:
         self._stderr_path = log_dir / "viz.stderr"
         with open(self._stderr_path, "wb") as stderr:
             self.process = subprocess.Popen(
-                [str(cli), "--prefix", prefix, "viz", "--listen", "127.0.0.1:0"],
+                [str(cli), "--prefix", prefix, "viz", "--listen", "127.0.0.1:0",
+                 "--page", "127.0.0.1:0"],
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE,
                 stderr=stderr,
-            )
+            )  # fmt: skip
+        page = self._line()
+        assert page.startswith("rascene viz: page on http://127.0.0.1:"), page
+        self.page_url = page.split(" on ", 1)[1].strip()
+        serving = self._line()
+        assert serving.startswith(f"rascene viz: serving {prefix} on ws://127.0.0.1:"), serving
+        self.url = serving.split(" on ", 1)[1].strip()
+
+    def _line(self) -> str:
+        """The next line of its stdout, within START_TIMEOUT_S."""
         assert self.process.stdout is not None
         deadline = time.monotonic() + START_TIMEOUT_S
         line = b""
@@ -198,9 +208,7 @@ class Viz:
             if not chunk:
                 self.fail("rascene viz exited before serving")
             line += chunk
-        text = line.decode()
-        assert text.startswith(f"rascene viz: serving {prefix} on ws://127.0.0.1:"), text
-        self.url = text.split(" on ", 1)[1].strip()
+        return line.decode()
 
     def fail(self, what: str) -> None:
         pytest.fail(f"{what}; viz stderr:\n{self._stderr_path.read_text(errors='replace')[-3000:]}")

@@ -11,8 +11,9 @@
 //! | `<prefix>/foxglove/pose` | `foxglove.FrameTransform` | the pose of `<prefix>/radio_frame` (when valid) |
 //! | `<prefix>/foxglove/status` | JSON (`rascene.DaemonStatus`) | `<prefix>/status` |
 //!
-//! The layouts are documented in the README ("Live view"). Nothing is converted for a channel no
-//! client subscribes to. A client that falls behind loses its oldest messages
+//! and a page for a browser (`page`): the range-azimuth heatmap, the detections from above with
+//! the field of view, the status. The layouts are documented in the README ("Live view").
+//! Nothing is converted for a channel no client subscribes to. A client that falls behind loses its oldest messages
 //! ([`MESSAGE_BACKLOG`]); the daemon never waits for the view. Services that appear later (the
 //! daemon started after the view, or restarted) are attached when they appear.
 
@@ -37,6 +38,9 @@ use thiserror::Error;
 use tracing::warn;
 
 use crate::quicklook::{checked_grid, max_over_elevation, DbScale};
+use page::{PageFeed, PendingDetections};
+
+mod page;
 use crate::recording::{sensor_transform, timestamp, CellCloud, CELLS_TOPIC, POSE_TOPIC, SENSOR_FRAME_ID};
 
 /// Topic suffixes of the live view's channels (`<prefix>/<suffix>`); cells and pose are the
@@ -60,6 +64,8 @@ pub struct VizOptions {
     pub prefix: String,
     /// Where the WebSocket server listens; port 0: one the system picks.
     pub listen: SocketAddr,
+    /// Where the page is served (`None`: no page).
+    pub page: Option<SocketAddr>,
     /// At most this many cells per frame on the cells cloud, the strongest ones...
     pub cloud_cells: usize,
     /// ...of those at least this far above the frame's noise floor, dB; also the voxels shown
@@ -76,6 +82,7 @@ impl VizOptions {
         VizOptions {
             prefix: prefix.to_string(),
             listen,
+            page: None,
             cloud_cells: 512,
             threshold_db: 15.0,
             dynamic_range_db: 40.0,
@@ -103,6 +110,8 @@ pub enum VizError {
     Options { what: &'static str, value: String, accepted: &'static str },
     #[error("cannot start the Foxglove WebSocket server on {listen}: {detail}")]
     Server { listen: SocketAddr, detail: String },
+    #[error("cannot serve the page on {listen}: {detail}")]
+    Page { listen: SocketAddr, detail: String },
     #[error(transparent)]
     Subscribe(#[from] SubscribeError),
 }
@@ -206,9 +215,17 @@ fn status_json_schema() -> String {
     serde_json::json!({ "title": STATUS_SCHEMA_NAME, "type": "object", "properties": properties }).to_string()
 }
 
-/// Serves the view of `options.prefix` on `options.listen` until SIGINT or SIGTERM (or
-/// `options.duration`); `listening` is told the address once clients can connect.
-pub fn serve(options: &VizOptions, listening: impl FnOnce(SocketAddr)) -> Result<VizSummary, VizError> {
+/// Where a view serves, once clients can connect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Serving {
+    pub foxglove: SocketAddr,
+    pub page: Option<SocketAddr>,
+}
+
+/// Serves the view of `options.prefix` on `options.listen` (and the page on `options.page`)
+/// until SIGINT or SIGTERM (or `options.duration`); `listening` is told the addresses once
+/// clients can connect.
+pub fn serve(options: &VizOptions, listening: impl FnOnce(Serving)) -> Result<VizSummary, VizError> {
     options.validate()?;
     let node = consumer_node(SignalHandlingMode::HandleTerminationRequests)?;
     let server_error = |detail: String| VizError::Server { listen: options.listen, detail };
@@ -231,14 +248,23 @@ pub fn serve(options: &VizOptions, listening: impl FnOnce(SocketAddr)) -> Result
         )
         .map_err(|e| server_error(e.to_string()))?;
     let channels = Channels::new(&context, &options.prefix).map_err(|e| server_error(e.to_string()))?;
-    listening(SocketAddr::new(options.listen.ip(), server.port()));
+    let feed = PageFeed::new(&options.prefix);
+    let page = match options.page {
+        Some(listen) => Some(
+            runtime
+                .block_on(page::serve(listen, feed.clone()))
+                .map_err(|e| VizError::Page { listen, detail: e.to_string() })?,
+        ),
+        None => None,
+    };
+    listening(Serving { foxglove: SocketAddr::new(options.listen.ip(), server.port()), page });
 
     let prefix = options.prefix.as_str();
     let mut radio = Input::<f32, RadioFrameHeader>::new(RADIO_FRAME_SERVICE);
     let mut points = Input::<Point, PointsHeader>::new(POINTS_SERVICE);
     let mut voxels = Input::<f32, VoxelGridHeader>::new(VOXEL_GRID_SERVICE);
     let mut status = Input::<u8, DaemonStatus>::new(STATUS_SERVICE);
-    let mut views = Views::new(options);
+    let mut views = Views::new(options, page.map(|_| feed));
     let mut summary = VizSummary::default();
     let started = Instant::now();
     let mut last_attach: Option<Instant> = None;
@@ -282,6 +308,8 @@ fn u8_field(name: &str, offset: u32) -> PackedElementField {
 
 /// The conversions, with what they keep between frames.
 struct Views {
+    page: Option<PageFeed>,
+    pending_detections: PendingDetections,
     cloud: CellCloud,
     threshold_db: f32,
     dynamic_range_db: f32,
@@ -291,8 +319,10 @@ struct Views {
 }
 
 impl Views {
-    fn new(options: &VizOptions) -> Self {
+    fn new(options: &VizOptions, page: Option<PageFeed>) -> Self {
         Views {
+            page,
+            pending_detections: PendingDetections::default(),
             cloud: CellCloud::new(options.cloud_cells, options.threshold_db),
             threshold_db: options.threshold_db,
             dynamic_range_db: options.dynamic_range_db,
@@ -309,7 +339,8 @@ impl Views {
                 channels.pose.log_with_time(&transform, log_time);
             }
         }
-        if !channels.cells.has_sinks() && !channels.range_azimuth.has_sinks() {
+        let page = self.page.as_ref().filter(|page| page.has_clients());
+        if !channels.cells.has_sinks() && !channels.range_azimuth.has_sinks() && page.is_none() {
             return;
         }
         let Ok(grid) = checked_grid(header, cells) else {
@@ -319,23 +350,35 @@ impl Views {
         if channels.cells.has_sinks() {
             channels.cells.log_with_time(&self.cloud.cloud(header, cells), log_time);
         }
-        if channels.range_azimuth.has_sinks() {
+        if channels.range_azimuth.has_sinks() || page.is_some() {
             let map = max_over_elevation(&grid, cells);
             let min_range_m = rascene_dsp::points::PointsConfig::default().min_range_m as f32;
             let scale = DbScale::of_range_azimuth(&grid, &map, self.dynamic_range_db, min_range_m);
-            channels.range_azimuth.log_with_time(&range_azimuth_image(header, grid.n_azimuth, &map, scale), log_time);
+            if channels.range_azimuth.has_sinks() {
+                let image = range_azimuth_image(header, grid.n_azimuth, &map, scale);
+                channels.range_azimuth.log_with_time(&image, log_time);
+            }
+            if let Some(page) = page {
+                page::send_frame(page, header, &map, scale, &self.pending_detections);
+            }
         }
     }
 
     fn detections(&mut self, channels: &Channels, header: &PointsHeader, points: &[Point], summary: &mut VizSummary) {
-        if !channels.detections.has_sinks() {
+        let page = self.page.as_ref().is_some_and(|page| page.has_clients());
+        if !channels.detections.has_sinks() && !page {
             return;
         }
         if header.number_of_elements as usize != points.len() {
             summary.refused += 1;
             return;
         }
-        channels.detections.log_with_time(&detections_cloud(header, points), header.stamp.sys_timestamp_ns);
+        if page {
+            self.pending_detections.keep(header, points);
+        }
+        if channels.detections.has_sinks() {
+            channels.detections.log_with_time(&detections_cloud(header, points), header.stamp.sys_timestamp_ns);
+        }
     }
 
     fn voxel_grid(&mut self, channels: &Channels, header: &VoxelGridHeader, cells: &[f32], summary: &mut VizSummary) {
@@ -353,12 +396,18 @@ impl Views {
     }
 
     fn status(&mut self, channels: &Channels, status: &DaemonStatus) {
-        if !channels.status.has_sinks() {
+        let page = self.page.as_ref().filter(|page| page.has_clients());
+        if !channels.status.has_sinks() && page.is_none() {
             return;
         }
         self.json.clear();
         serde_json::to_writer(&mut self.json, &FieldValues::of(status)).expect("a map of numbers serialises");
-        channels.status.log_with_meta(&self.json, PartialMetadata::with_log_time(status.sys_timestamp_ns));
+        if channels.status.has_sinks() {
+            channels.status.log_with_meta(&self.json, PartialMetadata::with_log_time(status.sys_timestamp_ns));
+        }
+        if let Some(page) = page {
+            page.status(&self.json);
+        }
     }
 }
 
