@@ -1,5 +1,6 @@
 //! The deploy/ pieces: the systemd unit passes `systemd-analyze verify` and keeps its
-//! `systemd-analyze security` exposure at 2.0 or lower; the udev rules and the
+//! `systemd-analyze security` exposure at 2.1 or lower; so does the Zenoh tunnel's (1.5), which
+//! bridges exactly the outputs, with a configuration that keeps peers' samples out; the udev rules and the
 //! device-tree snippet name every device the driver opens, with buffers large enough; the
 //! daemon speaks sd_notify (READY, STATUS, WATCHDOG while frames flow, STOPPING) and logs JSON
 //! when asked.
@@ -100,6 +101,68 @@ fn the_unit_keeps_its_systemd_analyze_security_exposure_at_most_2_1() {
             assert!(writable.contains(&entry.as_str()), "the unit lacks ReadWritePaths={entry}: {writable:?}");
         }
     }
+}
+
+/// The `-a` patterns of the tunnel unit's ExecStart.
+fn tunnel_allow_list(unit: &str) -> Vec<String> {
+    let exec = unit.lines().find_map(|l| l.strip_prefix("ExecStart=")).expect("the tunnel unit has an ExecStart=");
+    let words: Vec<&str> = exec.split_whitespace().collect();
+    words.windows(2).filter(|w| w[0] == "-a" || w[0] == "--allow").map(|w| w[1].to_string()).collect()
+}
+
+#[test]
+fn the_zenoh_tunnel_unit_verifies_bridges_exactly_the_outputs_and_is_hardened() {
+    let scratch = ScratchDir::new("deploy-tunnel-unit");
+    // Any executable stands in for the tunnel, which CI does not build; the daemon's unit is
+    // beside it for BindsTo=.
+    let unit = read("zenoh/rascene-zenoh-tunnel.service");
+    let path = scratch.path().join("rascene-zenoh-tunnel.service");
+    std::fs::write(&path, unit.replace("/usr/bin/iox2-link-tunnel-zenoh", binary("rascened").to_str().unwrap()))
+        .unwrap();
+    let daemon = read("rascened.service").replace("/usr/bin/rascened", binary("rascened").to_str().unwrap());
+    std::fs::write(scratch.path().join("rascened.service"), daemon).unwrap();
+    let output = Command::new("systemd-analyze").arg("verify").arg(&path).output().expect("systemd-analyze runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success() && stderr.trim().is_empty(), "systemd-analyze verify: {}\n{stderr}", output.status);
+    let output = Command::new("systemd-analyze")
+        .args(["security", "--offline=yes", "--threshold=15"])
+        .arg(&path)
+        .output()
+        .expect("systemd-analyze runs");
+    assert!(output.status.success(), "exposure above 1.5:\n{}", String::from_utf8_lossy(&output.stdout));
+
+    // Each output by its full name: a wildcard would also bridge <prefix>/claim and the pose
+    // input, and what is not an output must not leave the device.
+    use rascene_proto::{points, radio_frame, status, voxel_grid, window};
+    let outputs = [
+        radio_frame::RADIO_FRAME_SERVICE,
+        voxel_grid::VOXEL_GRID_SERVICE,
+        points::POINTS_SERVICE,
+        window::WINDOW_SERVICE,
+        status::STATUS_SERVICE,
+    ];
+    let expected: Vec<String> = outputs.iter().map(|s| radio_frame::service_name("rascene", s)).collect();
+    assert_eq!(tunnel_allow_list(&unit), expected);
+    for needed in
+        ["User=rascene", "BindsTo=rascened.service", "IPAddressDeny=any", "-z /etc/rascene/zenoh-tunnel.json5"]
+    {
+        assert!(unit.contains(needed), "the tunnel unit lacks {needed}");
+    }
+
+    // Its zenoh configuration: no scouting, and the access rule that keeps peers' samples out.
+    let config = read("zenoh/device.json5");
+    let code: String = config.lines().filter(|l| !l.trim_start().starts_with("//")).collect::<Vec<_>>().join("\n");
+    for needed in [
+        "multicast: { enabled: false }",
+        "gossip: { enabled: false }",
+        "access_control: {\n    enabled: true,",
+        "messages: [\"put\", \"delete\"],\n        flows: [\"ingress\"],\n        permission: \"deny\",\n        key_exprs: [\"iox2/**\"],",
+        "policies: [{ rules: [\"no-samples-from-peers\"], subjects: [\"every-peer\"] }]",
+    ] {
+        assert!(code.contains(needed), "deploy/zenoh/device.json5 lacks {needed:?}");
+    }
+    let consumer = read("zenoh/workstation.json5");
+    assert!(consumer.contains("multicast: { enabled: false }") && consumer.contains("gossip: { enabled: false }"));
 }
 
 #[test]
