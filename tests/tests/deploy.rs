@@ -103,9 +103,13 @@ fn the_unit_keeps_its_systemd_analyze_security_exposure_at_most_2_1() {
     }
 }
 
-/// The `-a` patterns of the tunnel unit's ExecStart.
+/// The `-a` patterns of the tunnel unit's (or drop-in's) command: its last ExecStart=.
 fn tunnel_allow_list(unit: &str) -> Vec<String> {
-    let exec = unit.lines().find_map(|l| l.strip_prefix("ExecStart=")).expect("the tunnel unit has an ExecStart=");
+    let exec = unit
+        .lines()
+        .filter_map(|l| l.strip_prefix("ExecStart="))
+        .rfind(|exec| !exec.is_empty())
+        .expect("the tunnel unit has an ExecStart=");
     let words: Vec<&str> = exec.split_whitespace().collect();
     words.windows(2).filter(|w| w[0] == "-a" || w[0] == "--allow").map(|w| w[1].to_string()).collect()
 }
@@ -143,6 +147,11 @@ fn the_zenoh_tunnel_unit_verifies_bridges_exactly_the_outputs_and_is_hardened() 
     ];
     let expected: Vec<String> = outputs.iter().map(|s| radio_frame::service_name("rascene", s)).collect();
     assert_eq!(tunnel_allow_list(&unit), expected);
+    // The slow link's drop-in: the same, less the radio frames.
+    let slow = read("zenoh/slow-link.conf");
+    assert!(slow.contains("ExecStart=\n"), "the drop-in resets ExecStart= before its own");
+    let without_radio: Vec<String> = expected[1..].to_vec();
+    assert_eq!(tunnel_allow_list(&slow), without_radio);
     for needed in
         ["User=rascene", "BindsTo=rascened.service", "IPAddressDeny=any", "-z /etc/rascene/zenoh-tunnel.json5"]
     {
