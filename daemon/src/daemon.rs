@@ -237,6 +237,13 @@ impl Daemon {
         }
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Stats::default());
+        // A simulated board paced as fast as processed keeps no real time: its clock cannot map
+        // onto the system's, and the restarts of the mapping are not steps of either clock.
+        #[cfg(feature = "sim")]
+        let fast_paced = simulated && config.sim.pacing == crate::board::sim::SimPacing::Fast;
+        #[cfg(not(feature = "sim"))]
+        let fast_paced = false;
+        stats.board_clock_fast_paced.store(fast_paced, Ordering::Relaxed);
         // Before the first frame is stamped; the supervisor reads it again every second.
         stats.set_system_clock(SystemClockState::read());
         stats.calibrated.store(calibration.is_some(), Ordering::Relaxed);

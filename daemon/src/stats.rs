@@ -25,6 +25,8 @@ pub struct Stats {
     pub rf_reenabled: AtomicU64,
     /// Set when poses come from `<prefix>/pose` (the status line then reports them).
     pub pose_service: AtomicBool,
+    /// The simulated board runs as fast as processed (`--pacing fast`): its clock keeps no time.
+    pub board_clock_fast_paced: AtomicBool,
     /// Poses received on `<prefix>/pose` and kept.
     pub poses_accepted: AtomicU64,
     /// Poses received and refused (bad header, non-finite, not a unit quaternion, out of order).
@@ -151,6 +153,7 @@ pub struct StatsSnapshot {
     pub rf_on: bool,
     pub rf_reenabled: u64,
     pub pose_service: bool,
+    pub board_clock_fast_paced: bool,
     pub poses_accepted: u64,
     pub poses_rejected: u64,
     pub frames_without_pose: u64,
@@ -188,6 +191,7 @@ impl Default for Stats {
             rf_on: AtomicBool::new(false),
             rf_reenabled: AtomicU64::new(0),
             pose_service: AtomicBool::new(false),
+            board_clock_fast_paced: AtomicBool::new(false),
             poses_accepted: AtomicU64::new(0),
             poses_rejected: AtomicU64::new(0),
             frames_without_pose: AtomicU64::new(0),
@@ -282,6 +286,7 @@ impl Stats {
             rf_on: self.rf_on.load(Relaxed),
             rf_reenabled: self.rf_reenabled.load(Relaxed),
             pose_service: self.pose_service.load(Relaxed),
+            board_clock_fast_paced: self.board_clock_fast_paced.load(Relaxed),
             poses_accepted: self.poses_accepted.load(Relaxed),
             poses_rejected: self.poses_rejected.load(Relaxed),
             frames_without_pose: self.frames_without_pose.load(Relaxed),
@@ -354,7 +359,9 @@ impl StatsSnapshot {
         if !self.system_clock.synchronised {
             line += " | clock unsynchronised";
         }
-        if self.board_clock.steps > 0 {
+        if self.board_clock_fast_paced {
+            line += " | board clock fast-paced";
+        } else if self.board_clock.steps > 0 {
             line += &format!(" | clock steps {}", self.board_clock.steps);
         }
         if self.sensing_paused {
@@ -454,5 +461,9 @@ mod tests {
             "9.5 frames/s | latency 19.0/38.3 ms | processing 5.4/9.7 ms | drops 2 (2 behind) | faults 4 (3 DMA, 1 core) \
              | missed irq 4 | RF off | clock unsynchronised | clock steps 1"
         );
+        // A fast-paced simulated board's clock restarts the mapping all the time: said once.
+        troubled.board_clock_fast_paced = true;
+        troubled.board_clock.steps = 59;
+        assert!(troubled.status_line(9.5).ends_with("| clock unsynchronised | board clock fast-paced"));
     }
 }
