@@ -532,7 +532,11 @@ async fn supervise(
             _ = terminate.recv() => { info!("SIGTERM: stopping"); break; }
             _ = interrupt.recv() => { info!("SIGINT: stopping"); break; }
             _ = status.tick() => {
-                daemon.stats().set_system_clock(rascened::system_clock::SystemClockState::read());
+                // A scan of /proc and a system call: off this thread, which serves the control socket.
+                match tokio::task::spawn_blocking(rascened::system_clock::SystemClockState::read).await {
+                    Ok(clock) => daemon.stats().set_system_clock(clock),
+                    Err(e) => tracing::warn!("reading the system clock's discipline: {e}"),
+                }
                 let snapshot = daemon.stats().snapshot();
                 // The first tick counts from the first frame published.
                 let rate = match (last_mark.or(snapshot.first_published), snapshot.last_published) {
@@ -554,8 +558,12 @@ async fn supervise(
                 } else {
                     info!(target: "rascened::status", "{line}");
                 }
-                if let Some(metrics) = metrics.as_mut() {
-                    metrics.write(&message);
+                if let Some(mut textfile) = metrics.take() {
+                    // A file written and renamed: off this thread too.
+                    match tokio::task::spawn_blocking(move || { textfile.write(&message); textfile }).await {
+                        Ok(textfile) => metrics = Some(textfile),
+                        Err(e) => tracing::warn!("the metrics textfile is not written any more: {e}"),
+                    }
                 }
                 if let Some(publisher) = &status_publisher {
                     if let Err(e) = publisher.publish(message, |_, _| ()) {
