@@ -37,6 +37,13 @@ work=$(mktemp -d /tmp/rascene-two-hosts.XXXXXX)
 pids=()
 
 cleanup() {
+    # Every process in the namespaces (a background function's $! is its subshell, not them).
+    for signal in TERM KILL; do
+        for ns in "$device_ns" "$consumer_ns"; do
+            for pid in $(ip netns pids "$ns" 2>/dev/null); do kill -s "$signal" "$pid" 2>/dev/null || true; done
+        done
+        [ "$signal" = TERM ] && sleep 2
+    done
     for pid in "${pids[@]}"; do kill "$pid" 2>/dev/null || true; done
     wait 2>/dev/null || true
     ip netns del "$device_ns" 2>/dev/null || true
