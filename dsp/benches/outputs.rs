@@ -11,24 +11,11 @@ use rascene_dsp::points::{PointDetector, PointsConfig};
 use rascene_dsp::voxel_grid::{VoxelGridConfig, VoxelResampler};
 use rascene_proto::numerology::OfdmNumerology;
 
-/// A radio frame of Rayleigh-like noise magnitudes (a fixed pseudo-random sequence): what the
-/// outputs see in most cells.
-fn noise_frame(cells: usize) -> Vec<f32> {
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
-    (0..cells)
-        .map(|_| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            let u = ((state >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
-            (-2.0 * u.ln()).sqrt() as f32
-        })
-        .collect()
-}
+mod common;
 
 fn outputs(c: &mut Criterion) {
     let grid = GridConfig::default().resolve(&OfdmNumerology::default()).unwrap();
-    let frame = noise_frame(grid.cells());
+    let frame = common::rayleigh_noise(grid.cells(), 0);
     let resampler = VoxelResampler::new(&VoxelGridConfig::default(), &grid);
     let mut voxels = vec![MaybeUninit::<f32>::uninit(); resampler.voxels()];
     c.bench_function("voxel_grid_default", |b| b.iter(|| resampler.resample(black_box(&frame), &mut voxels)));

@@ -1,7 +1,8 @@
 //! Rascene's signal processing: one frame from Rx burst to radio-frame cells (CIR extraction,
 //! then beamforming), what predicts and describes it (the grid, the range window, the point
-//! spread, the link budget), and what is derived from the cells (the voxel grid, the point
-//! detections, the keyframe window).
+//! spread, the link budget), what is derived from the cells (the voxel grid, the point
+//! detections, the keyframe window), and the fusion of a keyframe window into one scene (the
+//! seed's warping and fusion, with occupancy and depth heads).
 //!
 //! A library with no I/O: it depends on `rascene-proto` and numeric crates only (no iceoryx2, no
 //! simulator, no driver, no async runtime), so the daemon, replay and reprocessing, the
@@ -13,6 +14,7 @@
 pub mod beamformer;
 pub mod calibration;
 pub mod cir;
+pub mod fusion;
 pub mod grid;
 pub mod keyframe_window;
 pub mod link_budget;
