@@ -190,14 +190,18 @@ fn a_hundred_megabytes_reach_the_peer_identical_and_in_order_while_sensing_keeps
         elapsed.as_secs_f64()
     );
 
-    // Sensing kept its frame rate (no frame missing from the sequence, 10 frames/s of wall
-    // time) and its target at 3 m, 20 degrees.
+    // Sensing kept its frame rate (the daemon dropped and lost no frame, by its own count: this
+    // watcher, starved on a loaded host, may lose samples of its own from its 4-deep buffer;
+    // 10 frames/s of wall time over the sequence it saw) and its target at 3 m, 20 degrees.
     assert!(frames.len() >= 10, "frames seen while the payload streamed: {}", frames.len());
-    for w in frames.windows(2) {
-        assert_eq!(w[1].0, w[0].0 + 1, "frame sequence without gaps while the payload streams");
-    }
+    let status = rascene_tests::receive_status(&prefix, STARTUP_TIMEOUT);
+    assert_eq!(
+        (status.dropped_processing_behind, status.lost_in_sequence),
+        (0, 0),
+        "the daemon dropped or lost frames while the payload streamed"
+    );
     let span = frames.last().unwrap().1.duration_since(frames[0].1).as_secs_f64();
-    let rate_fps = (frames.len() - 1) as f64 / span;
+    let rate_fps = (frames.last().unwrap().0 - frames[0].0) as f64 / span;
     assert!((rate_fps - 10.0).abs() < 0.5, "{rate_fps:.2} frames/s while the payload streams");
     for (sequence, _, range_m, azimuth_deg, step) in &frames {
         assert!((range_m - 3.0).abs() <= *step as f64, "frame {sequence}: target at {range_m:.3} m");
