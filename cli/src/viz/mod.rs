@@ -419,13 +419,18 @@ fn median(values: &[f32], scratch: &mut Vec<f32>) -> f32 {
     *scratch.select_nth_unstable_by(middle, f32::total_cmp).1
 }
 
+/// A detection's magnitude in dB (20 log10 of the detected cell's magnitude), as both views show it.
+pub(crate) fn intensity_db(point: &Point) -> f32 {
+    20.0 * point.intensity.max(f32::MIN_POSITIVE).log10()
+}
+
 /// The detections as a `foxglove.PointCloud` in the sensor frame: x, y, z (m), intensity_db
 /// (20 log10 of the detected cell's magnitude), range_m, azimuth_deg, elevation_deg; f32 each.
 pub fn detections_cloud(header: &PointsHeader, points: &[Point]) -> PointCloud {
     const FIELDS: [&str; 7] = ["x", "y", "z", "intensity_db", "range_m", "azimuth_deg", "elevation_deg"];
     let mut data = Vec::with_capacity(points.len() * FIELDS.len() * 4);
     for p in points {
-        let intensity_db = 20.0 * p.intensity.max(f32::MIN_POSITIVE).log10();
+        let intensity_db = intensity_db(p);
         for v in [p.x_m, p.y_m, p.z_m, intensity_db, p.range_m, p.azimuth_deg, p.elevation_deg] {
             data.extend_from_slice(&v.to_le_bytes());
         }
@@ -479,13 +484,13 @@ pub(crate) fn voxel_grid_message(
     dynamic_range_db: f32,
 ) -> VoxelGrid {
     const CELL_STRIDE: usize = 8;
-    let [n_x, n_y, n_z] = header.dims.map(|n| n as usize);
+    let [n_x, n_y, _] = header.dims.map(|n| n as usize);
     let floor = median.max(f32::MIN_POSITIVE);
     let reference = floor as f64 * 10f64.powf((threshold_db + dynamic_range_db) as f64 / 20.0);
     let scale = DbScale { reference, dynamic_range_db: dynamic_range_db as f64 };
     let mut data = vec![0u8; cells.len() * CELL_STRIDE];
     for (i, &value) in cells.iter().enumerate() {
-        let (ix, iy, iz) = (i / (n_y * n_z), (i / n_z) % n_y, i % n_z);
+        let (ix, iy, iz) = header.voxel(i);
         let at = ((iz * n_y + iy) * n_x + ix) * CELL_STRIDE;
         let db = 20.0 * (value.max(f32::MIN_POSITIVE) / floor).log10();
         let colour = scale.colour(value);

@@ -85,8 +85,7 @@ impl PendingDetections {
     pub(crate) fn keep(&mut self, header: &PointsHeader, points: &[Point]) {
         self.sequence = Some(header.stamp.sequence);
         self.points.clear();
-        self.points
-            .extend(points.iter().map(|p| [p.x_m, p.y_m, p.z_m, 20.0 * p.intensity.max(f32::MIN_POSITIVE).log10()]));
+        self.points.extend(points.iter().map(|p| [p.x_m, p.y_m, p.z_m, super::intensity_db(p)]));
     }
 
     fn of(&self, sequence: u64) -> &[[f32; 4]] {
