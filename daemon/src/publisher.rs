@@ -21,12 +21,13 @@ use serde::{Deserialize, Serialize};
 use crate::stats::{ServiceMemory, Stats};
 
 /// The services whose QoS `[publish.qos.<service>]` may set.
-pub const CONFIGURABLE_SERVICES: [&str; 9] = [
+pub const CONFIGURABLE_SERVICES: [&str; 10] = [
     RADIO_FRAME_SERVICE,
     rascene_proto::voxel_grid::VOXEL_GRID_SERVICE,
     rascene_proto::points::POINTS_SERVICE,
     rascene_proto::cir::CIR_SERVICE,
     rascene_proto::window::WINDOW_SERVICE,
+    rascene_proto::scene::SCENE_SERVICE,
     rascene_proto::raw::RAW_SERVICE,
     rascene_proto::raw::CALIBRATION_SERVICE,
     rascene_proto::raw::CONFIG_SERVICE,

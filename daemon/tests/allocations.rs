@@ -254,11 +254,7 @@ fn pose_interpolation_and_the_keyframe_window_allocate_nothing() {
             FrameStamp { sequence: k, hw_timestamp_ns: k * 100 * MS, flags: FLAG_POSE_VALID, ..Default::default() };
         let header = RadioFrameHeader { stamp, ..Default::default() };
         if window.is_keyframe(header.stamp.hw_timestamp_ns) {
-            window.store(&header, |slot| {
-                for (s, v) in slot.iter_mut().zip(&frame_values) {
-                    s.write(*v);
-                }
-            });
+            window.store(&header, |slot| slot.copy_from_slice(&frame_values));
             let h = window.header();
             window.write_payload(&mut out[..h.number_of_elements as usize]);
         }

@@ -3,8 +3,8 @@
 //! for an occupancy grid and a depth map.
 //!
 //! **Warping W.** Each source voxel `x_i` of frame `i` goes to `T_r<-i x_i` in the reference
-//! frame and is splatted onto the target voxels within `radius_voxels` (the seed's R = 2) with
-//! the isotropic Gaussian `K_sigma`.
+//! frame and is splatted onto the target voxels whose centres lie within `radius_voxels` of it
+//! (the seed's R = 2, a ball of about 33 voxels) with the isotropic Gaussian `K_sigma`.
 //!
 //! **Fusion A.** The normalised weighted average
 //! `Z_r(x) = sum w F / (sum w + epsilon)`, weights `w = K_sigma * alpha(C)^eta` with `alpha` the
@@ -36,23 +36,32 @@
 //! Everything is allocated by [`SceneFusion::new`]; [`SceneFusion::fuse`] allocates nothing, and
 //! [`SceneFusion::scene`] borrows what it made.
 
-use nalgebra::{Isometry3, Point3};
+use std::mem::MaybeUninit;
+
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use rascene_proto::error::check_range;
 use rascene_proto::geometry::direction;
+use rascene_proto::scene::{section, SceneHeader};
+use rascene_proto::window::{WindowHeader, CONTENT_VOXEL_GRID, MAX_WINDOW_FRAMES};
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
 use crate::voxel_grid::VoxelGridConfig;
 
 /// Frames one window can fuse: the agreement and observation masks are 16 bits.
-pub const MAX_FUSED_FRAMES: usize = 16;
+pub const MAX_FUSED_FRAMES: usize = MAX_WINDOW_FRAMES;
 /// The largest `radius_voxels`.
 pub const MAX_RADIUS: usize = 4;
+/// The noise median is taken over every 7th voxel (a prime: no alignment with the grid's rows).
+const MEDIAN_STRIDE: usize = 7;
 
-/// How the frames are fused, and the heads.
+/// `[outputs.scene]`: how a window's frames are fused, and the heads.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FusionConfig {
+    /// Publish `<prefix>/scene`, fused from every window (needs `[outputs.window]` and
+    /// `[outputs.voxel_grid]`).
+    pub enabled: bool,
     /// Target voxels a source voxel reaches along each axis (the seed's R).
     pub radius_voxels: usize,
     /// The Gaussian kernel's sigma, voxels.
@@ -73,13 +82,15 @@ pub struct FusionConfig {
     /// The depth map's rays: azimuth and elevation, first, step and count, deg.
     pub depth_azimuth_deg: [f64; 3],
     pub depth_elevation_deg: [f64; 3],
-    /// Nearer voxels do not end a ray (the Tx->Rx leakage), m.
+    /// Nearer voxels of a frame are not splatted and do not end a ray: there the Tx->Rx
+    /// leakage, the strongest response of every frame, is no part of the scene, m.
     pub min_range_m: f64,
 }
 
 impl Default for FusionConfig {
     fn default() -> Self {
         FusionConfig {
+            enabled: true,
             radius_voxels: 2,
             sigma_voxels: 1.0,
             eta: 3.0,
@@ -100,14 +111,18 @@ impl Default for FusionConfig {
 
 impl FusionConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("fusion.radius_voxels", self.radius_voxels, 0, MAX_RADIUS, "voxels")?;
-        check_range("fusion.sigma_voxels", self.sigma_voxels, 0.1, 4.0, "voxels")?;
-        check_range("fusion.eta", self.eta, 0.0, 10.0, "")?;
-        check_range("fusion.confidence_scale_db", self.confidence_scale_db, 0.1, 40.0, "dB")?;
-        check_range("fusion.min_agreement", self.min_agreement, 0.0, 1.0, "")?;
+        check_range("outputs.scene.radius_voxels", self.radius_voxels, 0, MAX_RADIUS, "voxels")?;
+        check_range("outputs.scene.sigma_voxels", self.sigma_voxels, 0.1, 4.0, "voxels")?;
+        check_range("outputs.scene.eta", self.eta, 0.0, 10.0, "")?;
+        check_range("outputs.scene.confidence_scale_db", self.confidence_scale_db, 0.1, 40.0, "dB")?;
+        check_range("outputs.scene.confidence_offset_db", self.confidence_offset_db, -40.0, 60.0, "dB")?;
+        check_range("outputs.scene.min_weight", self.min_weight, 0.0, 1.0, "")?;
+        check_range("outputs.scene.occupied_db", self.occupied_db, 0.0, 100.0, "dB")?;
+        check_range("outputs.scene.min_agreement", self.min_agreement, 0.0, 1.0, "")?;
+        check_range("outputs.scene.min_range_m", self.min_range_m, 0.0, 50.0, "m")?;
         for (name, [_, step, n]) in [
-            ("fusion.depth_azimuth_deg", self.depth_azimuth_deg),
-            ("fusion.depth_elevation_deg", self.depth_elevation_deg),
+            ("outputs.scene.depth_azimuth_deg", self.depth_azimuth_deg),
+            ("outputs.scene.depth_elevation_deg", self.depth_elevation_deg),
         ] {
             check_range(&format!("{name} (step)"), step, 0.01, 90.0, "deg")?;
             check_range(&format!("{name} (count)"), n, 1.0, 4096.0, "rays")?;
@@ -155,6 +170,12 @@ pub struct SceneFusion {
     occupied: Vec<u8>,
     depth_m: Vec<f32>,
     rays: Vec<[f64; 3]>,
+    /// exp(-d^2 / 2 sigma^2) for d = -R..=R whole voxels.
+    whole_voxel_kernel: [f64; 2 * MAX_RADIUS + 1],
+    /// Per ray: the ranges where it enters and leaves the grid.
+    ray_spans: Vec<(f64, f64)>,
+    /// Per voxel: its centre lies at `min_range_m` or more from the sensor.
+    beyond_min_range: Vec<bool>,
     median_scratch: Vec<f32>,
 }
 
@@ -174,7 +195,9 @@ impl SceneFusion {
                 rays.push(direction(azimuth.to_radians(), elevation.to_radians()));
             }
         }
-        Ok(SceneFusion {
+        let low = grid.origin_m;
+        let high = [0, 1, 2].map(|axis| low[axis] + dims[axis] as f64 * grid.voxel_m);
+        let mut fusion = SceneFusion {
             config: config.clone(),
             grid: grid.clone(),
             dims,
@@ -187,9 +210,19 @@ impl SceneFusion {
             agreeing: vec![0; voxels],
             occupied: vec![0; voxels],
             depth_m: vec![f32::NAN; rays.len()],
+            whole_voxel_kernel: std::array::from_fn(|k| {
+                let d = k as f64 - config.radius_voxels as f64;
+                (-d * d / (2.0 * config.sigma_voxels * config.sigma_voxels)).exp()
+            }),
+            ray_spans: rays.iter().map(|&d| ray_span(d, low, high)).collect(),
             rays,
+            beyond_min_range: vec![false; voxels],
             median_scratch: Vec::with_capacity(voxels),
-        })
+        };
+        for v in 0..voxels {
+            fusion.beyond_min_range[v] = fusion.voxel_centre(v).coords.norm() >= config.min_range_m;
+        }
+        Ok(fusion)
     }
 
     pub fn voxels(&self) -> usize {
@@ -274,6 +307,86 @@ impl SceneFusion {
         self.depth();
     }
 
+    /// Fuses a `<prefix>/window` (its header and payload, voxel grids of this fusion's grid)
+    /// into its reference keyframe's frame. A keyframe whose relative transform is not valid
+    /// (its pose or the reference's was missing) cannot be carried there and is left out; the
+    /// reference always takes part. Returns the fused slots, bit s for slot s.
+    pub fn fuse_window(&mut self, window: &WindowHeader, payload: &[f32]) -> u32 {
+        let count = (window.frames as usize).min(MAX_WINDOW_FRAMES);
+        assert_eq!(window.content, CONTENT_VOXEL_GRID, "the scene fuses voxel grids");
+        assert_eq!(window.elements_per_frame as usize, self.voxels(), "the window's grid is the fusion's");
+        let nothing = FusionFrame { values: &[], reference_from_frame: Isometry3::identity() };
+        let mut frames = [nothing; MAX_WINDOW_FRAMES];
+        let (mut used, mut fused_slots) = (0, 0u32);
+        for (s, slot) in window.slots[..count].iter().enumerate() {
+            let reference_from_frame = if s + 1 == count {
+                Isometry3::identity()
+            } else if slot.relative_valid == 1 {
+                let [x, y, z, w] = slot.relative_orientation_xyzw;
+                let rotation = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+                Isometry3::from_parts(Translation3::from(Vector3::from(slot.relative_position_m)), rotation)
+            } else {
+                continue;
+            };
+            let values = &payload[s * self.voxels()..][..self.voxels()];
+            frames[used] = FusionFrame { values, reference_from_frame };
+            used += 1;
+            fused_slots |= 1 << s;
+        }
+        self.fuse(&frames[..used]);
+        fused_slots
+    }
+
+    /// The `<prefix>/scene` header of the last fusion, of `window` with `fused_slots`
+    /// ([`SceneFusion::fuse_window`]).
+    pub fn scene_header(&self, window: &WindowHeader, fused_slots: u32) -> SceneHeader {
+        let c = &self.config;
+        let (n_azimuth, n_elevation) = self.depth_dims();
+        let mut header = SceneHeader {
+            stamp: window.stamp,
+            dims: self.grid.dims,
+            origin_m: self.grid.origin_m.map(|o| o as f32),
+            voxel_m: self.grid.voxel_m as f32,
+            depth_dims: [n_azimuth as u32, n_elevation as u32],
+            depth_azimuth_deg: [c.depth_azimuth_deg[0] as f32, c.depth_azimuth_deg[1] as f32],
+            depth_elevation_deg: [c.depth_elevation_deg[0] as f32, c.depth_elevation_deg[1] as f32],
+            frames: fused_slots.count_ones(),
+            window_frames: window.frames,
+            fused_slots,
+            occupied_voxels: self.occupied.iter().filter(|&&o| o != 0).count() as u32,
+            occupied_db: c.occupied_db as f32,
+            min_agreement: c.min_agreement as f32,
+            min_range_m: c.min_range_m as f32,
+            ..SceneHeader::default()
+        };
+        header.number_of_elements = header.payload_len() as u32;
+        header
+    }
+
+    /// Values of a scene's payload.
+    pub fn payload_len(&self) -> usize {
+        section::VOXEL_SECTIONS * self.voxels() + self.depth_m.len()
+    }
+
+    /// Writes the last fusion as the `<prefix>/scene` payload ([`SceneFusion::payload_len`]
+    /// values, sections as `rascene_proto::scene::section`).
+    pub fn write_payload(&self, out: &mut [MaybeUninit<f32>]) {
+        assert_eq!(out.len(), self.payload_len(), "scene payload length");
+        let (voxels, depth) = out.split_at_mut(section::VOXEL_SECTIONS * self.voxels());
+        let mut sections = voxels.chunks_exact_mut(self.voxels());
+        let mut put = |values: &mut dyn Iterator<Item = f32>| {
+            let section = sections.next().expect("four voxel sections");
+            for (slot, v) in section.iter_mut().zip(values) {
+                slot.write(v);
+            }
+        };
+        put(&mut self.level_db.iter().copied());
+        put(&mut self.occupied.iter().map(|&o| f32::from(o)));
+        put(&mut self.observing.iter().map(|&o| f32::from(o)));
+        put(&mut self.agreeing.iter().map(|&o| f32::from(o)));
+        depth.write_copy_of_slice(&self.depth_m);
+    }
+
     /// Marks the target voxels frame `f` observes: their centres fall inside its grid. In voxel
     /// coordinates the transform is affine: a step along an axis of the reference grid is a
     /// fixed step in the frame's, so each voxel costs three additions.
@@ -301,16 +414,28 @@ impl SceneFusion {
 
     /// W and the sums of A for frame `f`.
     fn splat(&mut self, f: usize, frame: &FusionFrame<'_>) {
+        // The frame's noise: the median of the voxels it measures. Voxels beyond its field of
+        // view hold 0 (about half the default grid's) and would drag the median to nothing.
         self.median_scratch.clear();
-        self.median_scratch.extend_from_slice(frame.values);
+        // One voxel in MEDIAN_STRIDE is plenty for the median of tens of thousands.
+        let measured = frame.values.iter().zip(&self.beyond_min_range).step_by(MEDIAN_STRIDE);
+        self.median_scratch.extend(measured.filter(|&(&v, &beyond)| beyond && v > 0.0).map(|(&v, _)| v));
         let middle = self.median_scratch.len() / 2;
-        let median = self.median_scratch.select_nth_unstable_by(middle, f32::total_cmp).1.max(f32::MIN_POSITIVE);
+        let median = match self.median_scratch.is_empty() {
+            true => f32::MIN_POSITIVE,
+            false => self.median_scratch.select_nth_unstable_by(middle, f32::total_cmp).1.max(f32::MIN_POSITIVE),
+        };
         let c = &self.config;
         let (offset, scale, eta, min_weight) = (c.confidence_offset_db, c.confidence_scale_db, c.eta, c.min_weight);
         let agree_db = c.occupied_db as f32;
         let radius = c.radius_voxels as i64;
+        // The ball of R about the warped point; a half voxel more, so that R = 0 still reaches
+        // the nearest centre.
+        let radius2 = (c.radius_voxels as f64).max(0.5).powi(2) + 1e-9;
         let two_sigma2 = 2.0 * c.sigma_voxels * c.sigma_voxels;
         let bit = 1u16 << f;
+        // The seed's eta = 3 is a whole power: three multiplications, not a powf.
+        let whole_eta = (eta.fract() == 0.0).then_some(eta as i32);
         // The weight rises with the level: the level where it reaches `min_weight`, as a
         // magnitude, spares the logarithm and the powers for the many voxels below it.
         let min_reliability = min_weight.powf(1.0 / eta.max(f64::MIN_POSITIVE));
@@ -318,14 +443,17 @@ impl SceneFusion {
         let min_value = (median as f64 * 10f64.powf(min_level_db / 20.0)) as f32;
         for (s, &value) in frame.values.iter().enumerate() {
             // A hair under the exact threshold: the weight test below decides.
-            if value < min_value * 0.999 {
+            if value < min_value * 0.999 || !self.beyond_min_range[s] {
                 continue;
             }
             let level_db = (20.0 * (value.max(f32::MIN_POSITIVE) / median).log10()).max(0.0);
             let logit = (level_db as f64 - offset) / scale;
             // Softplus, without overflow for large logits.
             let reliability = if logit > 30.0 { logit } else { logit.exp().ln_1p() };
-            let weight = reliability.powf(eta);
+            let weight = match whole_eta {
+                Some(n) => reliability.powi(n),
+                None => reliability.powf(eta),
+            };
             if weight < min_weight {
                 continue;
             }
@@ -338,10 +466,17 @@ impl SceneFusion {
             let mut kernel = [[0.0f64; 2 * MAX_RADIUS + 1]; 3];
             let mut offset2 = [[0.0f64; 2 * MAX_RADIUS + 1]; 3];
             for axis in 0..3 {
+                // With x = d + delta (d the whole voxels, delta the warped point's offset from the
+                // nearest centre), exp(-x^2 / 2s^2) = exp(-d^2 / 2s^2) exp(-d delta / s^2)
+                // exp(-delta^2 / 2s^2): two exponentials per axis, not one per neighbour.
+                let delta = nearest[axis] as f64 + 0.5 - target[axis];
+                let per_voxel = (-2.0 * delta / two_sigma2).exp();
+                let common = (-delta * delta / two_sigma2).exp();
+                let mut cross = per_voxel.powi(-(radius as i32));
                 for (k, d) in (-radius..=radius).enumerate() {
-                    let d2 = (nearest[axis] as f64 + d as f64 + 0.5 - target[axis]).powi(2);
-                    offset2[axis][k] = d2;
-                    kernel[axis][k] = (-d2 / two_sigma2).exp();
+                    offset2[axis][k] = (d as f64 + delta).powi(2);
+                    kernel[axis][k] = self.whole_voxel_kernel[k] * cross * common;
+                    cross *= per_voxel;
                 }
             }
             for (kx, dx) in (-radius..=radius).enumerate() {
@@ -355,17 +490,21 @@ impl SceneFusion {
                         continue;
                     }
                     let kxy = kernel[0][kx] * kernel[1][ky] * weight;
+                    let dxy2 = offset2[0][kx] + offset2[1][ky];
+                    if dxy2 > radius2 {
+                        continue;
+                    }
                     let row = self.index([ix as usize, iy as usize, 0]);
                     for (kz, dz) in (-radius..=radius).enumerate() {
                         let iz = nearest[2] + dz;
-                        if iz < 0 || iz >= self.dims[2] as i64 {
+                        if iz < 0 || iz >= self.dims[2] as i64 || dxy2 + offset2[2][kz] > radius2 {
                             continue;
                         }
                         let w = (kxy * kernel[2][kz]) as f32;
                         let v = row + iz as usize;
                         self.numerator[v] += w * level_db;
                         self.denominator[v] += w;
-                        if agrees && offset2[0][kx] + offset2[1][ky] + offset2[2][kz] <= 1.0 {
+                        if agrees && dxy2 + offset2[2][kz] <= 1.0 {
                             self.agreeing_mask[v] |= bit;
                         }
                     }
@@ -377,26 +516,18 @@ impl SceneFusion {
     /// The depth head: the peak of the first occupied run along each ray from the sensor.
     fn depth(&mut self) {
         let step = self.grid.voxel_m / 2.0;
-        let max_range = {
-            let n = self.dims.map(|n| n as f64 * self.grid.voxel_m);
-            let o = self.grid.origin_m;
-            let far = [
-                o[0].abs().max((o[0] + n[0]).abs()),
-                o[1].abs().max((o[1] + n[1]).abs()),
-                o[2].abs().max((o[2] + n[2]).abs()),
-            ];
-            (far[0] * far[0] + far[1] * far[1] + far[2] * far[2]).sqrt()
-        };
-        for (r, ray) in self.rays.iter().enumerate() {
-            let mut range = self.config.min_range_m;
+        let o = self.grid.origin_m;
+        let v = self.grid.voxel_m;
+        for (r, (ray, &(enter, exit))) in self.rays.iter().zip(&self.ray_spans).enumerate() {
+            // The ray is sampled at min_range_m + k * step, from the first sample in the grid.
+            let first = ((enter - self.config.min_range_m) / step).ceil().max(0.0);
+            let mut range = self.config.min_range_m + first * step;
             // (range, level) of the peak of the occupied run met so far.
             let mut peak: Option<(f64, f32)> = None;
             // In voxel coordinates the ray is a line: a fixed step per step of range.
-            let o = self.grid.origin_m;
-            let v = self.grid.voxel_m;
             let mut c = [0, 1, 2].map(|axis| (ray[axis] * range - o[axis]) / v);
             let dc = ray.map(|d| d * step / v);
-            while range <= max_range {
+            while range <= exit {
                 let occupied =
                     self.inside(c).then(|| self.index(c.map(|x| x as usize))).filter(|&v| self.occupied[v] != 0);
                 match (occupied, peak) {
@@ -415,10 +546,30 @@ impl SceneFusion {
     }
 }
 
+/// The ranges at which a ray from the sensor along unit `direction` enters and leaves the box
+/// from `low` to `high` (the slab method); (inf, -inf) when it misses it.
+fn ray_span(direction: [f64; 3], low: [f64; 3], high: [f64; 3]) -> (f64, f64) {
+    let (mut enter, mut exit) = (0.0f64, f64::INFINITY);
+    for axis in 0..3 {
+        if direction[axis].abs() < 1e-12 {
+            if !(low[axis] <= 0.0 && 0.0 <= high[axis]) {
+                return (f64::INFINITY, f64::NEG_INFINITY);
+            }
+            continue;
+        }
+        let (a, b) = (low[axis] / direction[axis], high[axis] / direction[axis]);
+        enter = enter.max(a.min(b));
+        exit = exit.min(a.max(b));
+    }
+    if enter > exit {
+        return (f64::INFINITY, f64::NEG_INFINITY);
+    }
+    (enter, exit)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
     /// A small grid: 32 x 40 x 16 voxels of 12 cm, x -1.92..1.92, y 0..4.8, z -0.96..0.96 m.
     fn grid() -> VoxelGridConfig {
@@ -570,9 +721,77 @@ mod tests {
     }
 
     #[test]
+    fn a_window_is_fused_by_its_slots_transforms_and_a_keyframe_without_pose_is_left_out() {
+        use crate::keyframe_window::{FrameLayout, KeyframeWindow, WindowConfig};
+        use rascene_proto::radio_frame::{FrameStamp, RadioFrameHeader, FLAG_POSE_VALID};
+
+        let g = grid();
+        let config = WindowConfig { enabled: true, period_s: 1.0, frames: 5 };
+        let mut window = KeyframeWindow::new(&config, FrameLayout::voxel_grid(&g), 1_000_000_000);
+        let poses = poses();
+        let world = Point3::new(0.4, 3.0, 0.2);
+        for (k, pose) in poses.iter().enumerate() {
+            let q = pose.rotation.quaternion();
+            let t = pose.translation.vector;
+            // Keyframe 1 has no pose: its grid shows the point somewhere else entirely.
+            let (flags, seen) = match k {
+                1 => (0, Point3::new(-1.0, 1.5, -0.5)),
+                _ => (FLAG_POSE_VALID, pose.inverse() * world),
+            };
+            let stamp = FrameStamp {
+                sequence: k as u64,
+                hw_timestamp_ns: k as u64 * 1_000_000_000,
+                flags,
+                position_m: [t.x, t.y, t.z],
+                orientation_xyzw: [q.i, q.j, q.k, q.w],
+                ..FrameStamp::default()
+            };
+            assert!(window.is_keyframe(stamp.hw_timestamp_ns));
+            window.store(&RadioFrameHeader { stamp, ..RadioFrameHeader::default() }, |slot| {
+                slot.copy_from_slice(&frame_with(&[seen], 30.0))
+            });
+        }
+        let header = window.header();
+        let payload: Vec<f32> = (0..header.frames as usize).flat_map(|s| window.frame(s).to_vec()).collect();
+        let mut fusion = SceneFusion::new(&FusionConfig::default(), &g).unwrap();
+        let fused_slots = fusion.fuse_window(&header, &payload);
+        assert_eq!(fused_slots, 0b11101, "slot 1 has no pose");
+        let (v, at) = strongest(&fusion);
+        let expected = poses[4].inverse() * world;
+        assert!((at - expected).norm() <= 0.12, "fused at {at}, the point is at {expected}");
+        let scene = fusion.scene();
+        assert_eq!((scene.observing[v], scene.agreeing[v], scene.occupied[v]), (4, 4, 1));
+        let stray = fusion.voxel_containing(&Point3::new(-1.0, 1.5, -0.5)).unwrap();
+        assert_eq!(scene.level_db[stray], 0.0, "the pose-less keyframe contributed nothing");
+
+        let scene_header = fusion.scene_header(&header, fused_slots);
+        assert_eq!((scene_header.frames, scene_header.window_frames), (4, 5));
+        assert_eq!(scene_header.stamp, header.stamp);
+        assert_eq!(scene_header.payload_len(), fusion.payload_len());
+        let mut out = vec![MaybeUninit::uninit(); fusion.payload_len()];
+        fusion.write_payload(&mut out);
+        // SAFETY: write_payload writes every value (its assertion and four full sections).
+        let out: Vec<f32> = out.into_iter().map(|v| unsafe { v.assume_init() }).collect();
+        assert_eq!(scene_header.voxel_section(&out, section::LEVEL_DB)[v], scene.level_db[v]);
+        assert_eq!(scene_header.voxel_section(&out, section::OCCUPIED)[v], 1.0);
+        assert_eq!(scene_header.voxel_section(&out, section::OBSERVING)[v], 4.0);
+        let occupied = scene_header.voxel_section(&out, section::OCCUPIED).iter().filter(|&&o| o == 1.0).count();
+        assert_eq!(occupied, scene_header.occupied_voxels as usize);
+        let depth = scene_header.depth_map(&out);
+        assert_eq!(depth.len(), 121 * 61);
+        let (range, azimuth, elevation) = {
+            let d = expected.coords;
+            let range = d.norm();
+            (range, d.x.atan2(d.y).to_degrees(), (d.z / range).asin().to_degrees())
+        };
+        let ray = (elevation.round() + 30.0) as usize * 121 + (azimuth.round() + 60.0) as usize;
+        assert!((depth[ray] as f64 - range).abs() <= 0.12, "depth {} m, the point at {range} m", depth[ray]);
+    }
+
+    #[test]
     fn bad_settings_name_the_key_and_the_accepted_range() {
         let config = FusionConfig { min_agreement: 1.5, ..Default::default() };
         let error = SceneFusion::new(&config, &grid()).err().unwrap().to_string();
-        assert!(error.contains("fusion.min_agreement"), "{error}");
+        assert!(error.contains("outputs.scene.min_agreement"), "{error}");
     }
 }

@@ -125,9 +125,8 @@ pub struct KeyframeWindow {
     elements: usize,
     capacity: usize,
     period_ns: u64,
-    /// `capacity` frames of `elements` values; slot k at `k * elements`. Initialised (zeros)
-    /// at start, so copying it out never reads uninitialised memory.
-    data: Vec<MaybeUninit<f32>>,
+    /// `capacity` frames of `elements` values; slot k at `k * elements`.
+    data: Vec<f32>,
     /// The keyframes' own fields (absolute pose); the relative ones are filled per window.
     slots: [WindowSlot; MAX_WINDOW_FRAMES],
     newest: usize,
@@ -144,7 +143,7 @@ impl KeyframeWindow {
             elements,
             capacity,
             period_ns: config.period_ns(),
-            data: vec![MaybeUninit::new(0.0); capacity * elements],
+            data: vec![0.0; capacity * elements],
             slots: [WindowSlot::default(); MAX_WINDOW_FRAMES],
             newest: capacity - 1,
             count: 0,
@@ -175,7 +174,7 @@ impl KeyframeWindow {
     }
 
     /// Makes `frame` the newest keyframe; `fill` writes every one of its values.
-    pub fn store(&mut self, frame: &RadioFrameHeader, fill: impl FnOnce(&mut [MaybeUninit<f32>])) {
+    pub fn store(&mut self, frame: &RadioFrameHeader, fill: impl FnOnce(&mut [f32])) {
         self.newest = (self.newest + 1) % self.capacity;
         self.count = (self.count + 1).min(self.capacity);
         let e = self.elements;
@@ -229,11 +228,17 @@ impl KeyframeWindow {
 
     /// Writes the window's payload (its [`KeyframeWindow::len`] values), oldest keyframe first.
     pub fn write_payload(&self, out: &mut [MaybeUninit<f32>]) {
-        let e = self.elements;
-        for (s, frame) in out.chunks_exact_mut(e).take(self.count).enumerate() {
-            let k = self.ring_index(s);
-            frame.copy_from_slice(&self.data[k * e..][..e]);
+        for (s, frame) in out.chunks_exact_mut(self.elements).take(self.count).enumerate() {
+            frame.write_copy_of_slice(self.frame(s));
         }
+    }
+
+    /// The values of window slot `s` (0 the oldest, [`KeyframeWindow::header`]'s `frames - 1`
+    /// the reference).
+    pub fn frame(&self, s: usize) -> &[f32] {
+        assert!(s < self.count, "slot {s} of a window of {}", self.count);
+        let e = self.elements;
+        &self.data[self.ring_index(s) * e..][..e]
     }
 }
 
@@ -313,7 +318,7 @@ mod tests {
             if w.is_keyframe(f.stamp.hw_timestamp_ns) {
                 w.store(&f, |slot| {
                     for (i, v) in slot.iter_mut().enumerate() {
-                        v.write((k * 100 + i as u64) as f32);
+                        *v = (k * 100 + i as u64) as f32;
                     }
                 });
                 windows.push((w.header(), payload(&w)));
@@ -352,7 +357,7 @@ mod tests {
             let t = k as f64 * 0.1;
             let f = frame(k, k * FRAME_NS, [1.0 + 0.5 * t, 2.0, 0.3], yaw);
             if w.is_keyframe(f.stamp.hw_timestamp_ns) {
-                w.store(&f, |slot| slot.fill(MaybeUninit::new(0.0)));
+                w.store(&f, |slot| slot.fill(0.0));
             }
         }
         let h = w.header();
@@ -395,7 +400,7 @@ mod tests {
             let (p, q) = g(k as f64 * 0.1);
             let f = frame(k, k * FRAME_NS, p, q);
             assert!(w.is_keyframe(f.stamp.hw_timestamp_ns));
-            w.store(&f, |slot| slot.fill(MaybeUninit::new(0.0)));
+            w.store(&f, |slot| slot.fill(0.0));
         }
         let h = w.header();
         let s = &h.slots[0];
@@ -430,9 +435,9 @@ mod tests {
         let mut without = frame(0, 0, [5.0, 0.0, 0.0], UnitQuaternion::identity());
         without.stamp.flags = 0;
         assert!(w.is_keyframe(0));
-        w.store(&without, |slot| slot.fill(MaybeUninit::new(0.0)));
+        w.store(&without, |slot| slot.fill(0.0));
         assert!(w.is_keyframe(1000 * MS));
-        w.store(&frame(10, 1000 * MS, [0.0; 3], UnitQuaternion::identity()), |slot| slot.fill(MaybeUninit::new(0.0)));
+        w.store(&frame(10, 1000 * MS, [0.0; 3], UnitQuaternion::identity()), |slot| slot.fill(0.0));
         let h = w.header();
         assert_eq!((h.slots[0].relative_valid, h.slots[1].relative_valid), (0, 1));
         assert_eq!(h.slots[0].relative_position_m, [0.0; 3]);

@@ -165,22 +165,33 @@ impl VoxelResampler {
     /// Writes every voxel of `out` (`voxels()` long) from the radio frame `cells`.
     pub fn resample(&self, cells: &[f32], out: &mut [MaybeUninit<f32>]) {
         assert_eq!(out.len(), self.taps.len(), "voxel grid payload length");
-        let (dr, de, da) = (self.range_stride, self.elevation_stride, self.azimuth_stride);
         for (voxel, tap) in out.iter_mut().zip(&self.taps) {
-            if tap.base == OUTSIDE {
-                voxel.write(0.0);
-                continue;
-            }
-            let b = tap.base as usize;
-            // Interpolate along azimuth (adjacent in memory) first, then elevation, then range.
-            let along_azimuth = |i: usize| cells[i] + tap.azimuth_frac * (cells[i + da] - cells[i]);
-            let along_elevation = |i: usize| {
-                let low = along_azimuth(i);
-                low + tap.elevation_frac * (along_azimuth(i + de) - low)
-            };
-            let near = along_elevation(b);
-            voxel.write(near + tap.range_frac * (along_elevation(b + dr) - near));
+            voxel.write(self.voxel_value(cells, tap));
         }
+    }
+
+    /// [`VoxelResampler::resample`] into memory of the caller's (a keyframe ring).
+    pub fn resample_into(&self, cells: &[f32], out: &mut [f32]) {
+        assert_eq!(out.len(), self.taps.len(), "voxel grid length");
+        for (voxel, tap) in out.iter_mut().zip(&self.taps) {
+            *voxel = self.voxel_value(cells, tap);
+        }
+    }
+
+    fn voxel_value(&self, cells: &[f32], tap: &Tap) -> f32 {
+        if tap.base == OUTSIDE {
+            return 0.0;
+        }
+        let (dr, de, da) = (self.range_stride, self.elevation_stride, self.azimuth_stride);
+        let b = tap.base as usize;
+        // Interpolate along azimuth (adjacent in memory) first, then elevation, then range.
+        let along_azimuth = |i: usize| cells[i] + tap.azimuth_frac * (cells[i + da] - cells[i]);
+        let along_elevation = |i: usize| {
+            let low = along_azimuth(i);
+            low + tap.elevation_frac * (along_azimuth(i + de) - low)
+        };
+        let near = along_elevation(b);
+        near + tap.range_frac * (along_elevation(b + dr) - near)
     }
 }
 

@@ -263,6 +263,7 @@ mod tests {
             ConfigHeader::layout(),
             crate::window::WindowSlot::layout(),
             crate::window::WindowHeader::layout(),
+            crate::scene::SceneHeader::layout(),
         ] {
             layout.check_tiles().unwrap();
             assert!(layout.type_name.starts_with("rascene::"), "{}", layout.type_name);

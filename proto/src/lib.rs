@@ -13,7 +13,7 @@
 //! - [`regmap`]: the FPGA register map (the contract with the bitstream, see `REGISTER_MAP.md`)
 //!   and the Sivers transceiver's SPI framing;
 //! - [`calibration`]: the calibration file `rascened calibrate` writes (see `CALIBRATION.md`);
-//! - [`radio_frame`], [`voxel_grid`], [`points`], [`window`], [`cir`], [`raw`], [`status`]: the
+//! - [`radio_frame`], [`voxel_grid`], [`points`], [`window`], [`scene`], [`cir`], [`raw`], [`status`]: the
 //!   shared-memory messages the daemon publishes, and [`pose`]: the stamped sensor pose it reads
 //!   (see `MESSAGES.md`); [`layout`]: their field tables, the schemas of recordings
 //!   (`RECORDING.md`).
@@ -37,6 +37,7 @@ pub mod pose;
 pub mod radio_frame;
 pub mod raw;
 pub mod regmap;
+pub mod scene;
 pub mod schedule;
 pub mod status;
 pub mod voxel_grid;

@@ -1,5 +1,5 @@
 """Python access to what the Rascene sensing daemon `rascened` publishes (radio frames, voxel
-grids, points, CIRs, windows, status: `rascene.subscriber`), and to its recordings
+grids, points, CIRs, windows, scenes, status: `rascene.subscriber`), and to its recordings
 (`rascene.recording`).
 
 Importing the package sets iceoryx2's log level to errors only, unless `IOX2_LOG_LEVEL` says
@@ -8,7 +8,7 @@ otherwise: its warnings (such as "No config file was loaded") are not the user's
 
 import iceoryx2 as _iox2
 
-from . import cir, points, pose, recording, status, voxel_grid, window
+from . import cir, points, pose, recording, scene, status, voxel_grid, window
 
 __version__ = "0.1.0"
 
@@ -55,12 +55,14 @@ from .subscriber import (
     PointsSubscriber,
     RadioFramePayload,
     RadioFrameSubscriber,
+    SceneSubscriber,
     ServiceUnavailableError,
     Subscriber,
     VoxelGridSubscriber,
     WindowSubscriber,
     radio_frame_service_name,
 )
+from .scene import Scene
 from .voxel_grid import VoxelGrid
 from .window import Window
 
@@ -70,6 +72,7 @@ __all__ = [
     "points",
     "pose",
     "recording",
+    "scene",
     "status",
     "voxel_grid",
     "window",
@@ -101,6 +104,8 @@ __all__ = [
     "RecordedMessage",
     "Recording",
     "RecordingError",
+    "Scene",
+    "SceneSubscriber",
     "ServiceUnavailableError",
     "StatusSubscriber",
     "Subscriber",

@@ -33,7 +33,7 @@ from typing import IO, TYPE_CHECKING, Any, NamedTuple, Self, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from . import cir, points, voxel_grid, window
+from . import cir, points, scene, voxel_grid, window
 from .radio_frame import RadioFrame, RadioFrameHeader, validate_header
 
 if TYPE_CHECKING:
@@ -67,6 +67,7 @@ class Kind(enum.StrEnum):
     POINTS = "points"
     CIR = "cir"
     WINDOW = "window"
+    SCENE = "scene"
     STATUS = "status"
     RAW = "raw"
     CALIBRATION = "calibration"
@@ -79,6 +80,7 @@ SCHEMA_NAMES: dict[Kind, str] = {
     Kind.POINTS: "rascene.Points",
     Kind.CIR: "rascene.Cir",
     Kind.WINDOW: "rascene.Window",
+    Kind.SCENE: "rascene.Scene",
     Kind.STATUS: "rascene.DaemonStatus",
     Kind.RAW: "rascene.RawFrame",
     Kind.CALIBRATION: "rascene.Calibration",
@@ -302,14 +304,16 @@ def radio_frame(message: "RecordedMessage") -> RadioFrame:
 
 
 # What `decode` makes of a per-frame message: the type a live subscriber of its service yields.
-Sample = RadioFrame | voxel_grid.VoxelGrid | points.Points | cir.Cirs | window.Window
+Sample = (
+    RadioFrame | voxel_grid.VoxelGrid | points.Points | cir.Cirs | window.Window | scene.Scene
+)
 
 # The kinds `decode` and `Recording.frames` give typed samples of.
-TYPED_KINDS = (Kind.RADIO_FRAME, Kind.VOXEL_GRID, Kind.POINTS, Kind.CIR, Kind.WINDOW)
+TYPED_KINDS = (Kind.RADIO_FRAME, Kind.VOXEL_GRID, Kind.POINTS, Kind.CIR, Kind.WINDOW, Kind.SCENE)
 
 
 def decode(message: "RecordedMessage") -> Sample:
-    """A recorded radio frame, voxel grid, point cloud, CIR or window as the typed sample a live
+    """A recorded radio frame, voxel grid, point cloud, CIR, window or scene as the typed sample a live
     subscriber of its service yields (`rascene.subscriber`), so that the same code reads both;
     arrays are read-only views of the message. Raises `ValueError` for another kind."""
     if message.kind == Kind.RADIO_FRAME:
@@ -323,6 +327,8 @@ def decode(message: "RecordedMessage") -> Sample:
         return cir.cirs(to_ctypes(message.header, cir.CirHeader), message.payload)
     if message.kind == Kind.WINDOW:
         return window.window(to_ctypes(message.header, window.WindowHeader), message.payload)
+    if message.kind == Kind.SCENE:
+        return scene.scene(to_ctypes(message.header, scene.SceneHeader), message.payload)
     raise ValueError(
         f"{message.topic}: no typed sample for kind {message.kind}; accepted: "
         + ", ".join(TYPED_KINDS)

@@ -17,7 +17,7 @@ import iceoryx2 as iox2
 import numpy as np
 import numpy.typing as npt
 
-from . import cir, points, voxel_grid, window
+from . import cir, points, scene, voxel_grid, window
 from .radio_frame import RadioFrame, RadioFrameError, RadioFrameHeader, validate_header
 
 DEFAULT_PREFIX = "rascene"
@@ -273,4 +273,19 @@ class WindowSubscriber(Subscriber[window.Window]):
             ctypes.c_float,
             window.WindowHeader,
             lambda header, payload: window.window(header, payload.view(np.float32)),
+        )
+
+
+class SceneSubscriber(Subscriber[scene.Scene]):
+    """`<prefix>/scene` (`[outputs.scene]`), one per keyframe window: the window fused into its
+    newest keyframe's sensor frame, `Scene(header, level_db, occupied, observing, agreeing,
+    depth_m)`."""
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX) -> None:
+        super().__init__(
+            prefix,
+            "scene",
+            ctypes.c_float,
+            scene.SceneHeader,
+            lambda header, payload: scene.scene(header, payload.view(np.float32)),
         )

@@ -24,7 +24,7 @@ from typing import Any, Self
 import numpy as np
 import numpy.typing as npt
 
-from . import points, status, voxel_grid, window
+from . import points, scene, status, voxel_grid, window
 from .radio_frame import MAGIC as RADIO_FRAME_MAGIC
 from .radio_frame import RadioFrameHeader
 from .subscriber import _radio_frame
@@ -42,6 +42,7 @@ DECODERS: dict[int, Decoder] = {
     ),
     points.MAGIC: (points.PointsHeader, points.points),
     window.MAGIC: (window.WindowHeader, lambda h, p: window.window(h, p.view(np.float32))),
+    scene.MAGIC: (scene.SceneHeader, lambda h, p: scene.scene(h, p.view(np.float32))),
     # The status is its header (no payload).
     status.MAGIC: (status.DaemonStatus, None),
 }
@@ -49,7 +50,7 @@ DECODERS: dict[int, Decoder] = {
 
 def decode(data: bytes) -> Any:
     """One relayed sample as the iceoryx2 subscriber of its output gives it (`RadioFrame`,
-    `VoxelGrid`, `Points`, `Window`, or `DaemonStatus`); `ValueError` for bytes that are not one
+    `VoxelGrid`, `Points`, `Window`, `Scene`, or `DaemonStatus`); `ValueError` for bytes that are not one
     of the daemon's outputs or break its contract."""
     if len(data) < 4:
         raise ValueError(f"{len(data)} bytes: not a sample")

@@ -19,6 +19,7 @@ from rascene import (
     CirSubscriber,
     PointsSubscriber,
     RadioFrameSubscriber,
+    SceneSubscriber,
     ServiceUnavailableError,
     Subscriber,
     VoxelGridSubscriber,
@@ -108,6 +109,7 @@ def outputs(tmp_path_factory: pytest.TempPathFactory) -> dict:
             "points": open_when_created(daemon, lambda: PointsSubscriber(prefix)),
             "cir": open_when_created(daemon, lambda: CirSubscriber(prefix)),
             "window": open_when_created(daemon, lambda: WindowSubscriber(prefix)),
+            "scene": open_when_created(daemon, lambda: SceneSubscriber(prefix)),
         }
         received = collect(daemon, subscribers)
         for subscriber in subscribers.values():
@@ -197,3 +199,36 @@ def test_a_window_holds_the_keyframes_voxel_grids_and_their_relative_poses(outpu
         for slot, values in zip(w.header.used_slots(), w.data):
             if slot.sequence in grids:
                 np.testing.assert_array_equal(values, grids[slot.sequence])
+
+
+def test_a_scene_is_fused_from_each_window_with_the_target_occupied_at_its_range(
+    outputs: dict,
+) -> None:
+    windows = {w.header.sequence: w for w in outputs["window"]}
+    scenes = outputs["scene"]
+    assert len(scenes) >= 3, f"{len(scenes)} scenes"
+    target = target_m()
+    for s in scenes:
+        h = s.header
+        # Fused from the window of the same reference keyframe, every keyframe of it.
+        assert h.sequence in windows, f"scene {h.sequence}: no window of that keyframe"
+        assert h.window_frames == windows[h.sequence].header.frames
+        assert h.frames == h.window_frames and h.fused_slots == (1 << h.frames) - 1
+        assert s.level_db.shape == s.occupied.shape == (64, 64, 32)
+        assert s.depth_m.shape == (61, 121)
+        assert int(s.occupied.sum()) == h.occupied_voxels > 0
+        assert s.observing.max() == h.frames
+        # The strongest fused voxel is the target's (3 m, 20 deg, 10 deg), within a voxel and a half.
+        x, y, z = s.voxel_centres()
+        i, j, k = np.unravel_index(np.argmax(s.level_db), s.level_db.shape)
+        strongest = np.array([x[i], y[j], z[k]])
+        assert np.linalg.norm(strongest - target) < 0.2, f"scene {h.sequence}: {strongest}"
+        assert s.occupied[i, j, k] and s.agreeing[i, j, k] == h.frames
+        # Its ray of the depth map reads its range.
+        azimuth, elevation = s.ray_angles_deg()
+        a = int(np.argmin(np.abs(azimuth - TARGET_AZIMUTH_DEG)))
+        e = int(np.argmin(np.abs(elevation - TARGET_ELEVATION_DEG)))
+        assert abs(s.depth_m[e, a] - TARGET_RANGE_M) < 0.2, f"depth {s.depth_m[e, a]} m"
+        # Every occupied voxel lies on the target's range shell (the array blurs it in angle).
+        ranges = np.linalg.norm(s.occupied_points(), axis=1)
+        assert np.all(np.abs(ranges - TARGET_RANGE_M) < 0.6)

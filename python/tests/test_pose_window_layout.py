@@ -9,7 +9,7 @@ import iceoryx2 as iox2
 import numpy as np
 import pytest
 
-from rascene import pose, window
+from rascene import pose, scene, window
 from rascene.pose import PosePublisher, StampedPose
 from rascene.window import WindowHeader, WindowSlot, window_frames
 
@@ -170,3 +170,47 @@ def test_cir_payload_views_as_pairs_by_range_bins():
     assert cirs[5, 2] == complex(34.0, 35.0)
     with pytest.raises(ValueError):
         pair_cirs(header, payload[:-2])
+
+
+SCENE_OFFSETS = {
+    "magic": 0,
+    "sequence": 8,
+    "orientation_xyzw": 64,
+    "dims": 96,
+    "number_of_elements": 108,
+    "origin_m": 112,
+    "voxel_m": 124,
+    "depth_dims": 128,
+    "depth_azimuth_deg": 136,
+    "depth_elevation_deg": 144,
+    "frames": 152,
+    "window_frames": 156,
+    "fused_slots": 160,
+    "occupied_voxels": 164,
+    "occupied_db": 168,
+    "min_agreement": 172,
+    "min_range_m": 176,
+    "fusion_us": 180,
+    "windows_skipped": 184,
+}
+
+
+def test_the_scene_header_matches_the_rust_layout_and_its_sections_split_the_payload() -> None:
+    assert ctypes.sizeof(scene.SceneHeader) == 192 and ctypes.alignment(scene.SceneHeader) == 8
+    for name, offset in SCENE_OFFSETS.items():
+        assert getattr(scene.SceneHeader, name).offset == offset, name
+    assert scene.SceneHeader.type_name() == "rascene::SceneHeader"
+    header = scene.SceneHeader(magic=scene.MAGIC, version=scene.VERSION)
+    header.dims[:] = [2, 3, 4]
+    header.depth_dims[:] = [5, 3]
+    header.number_of_elements = 4 * 24 + 15
+    values = np.arange(4 * 24 + 15, dtype=np.float32)
+    values[24:48] = 0.0
+    values[24 + 5] = 1.0
+    s = scene.scene(header, values)
+    assert s.level_db.shape == (2, 3, 4) and s.level_db[0, 0, 1] == 1.0
+    assert s.occupied.sum() == 1 and s.occupied[0, 1, 1]
+    assert s.agreeing[0, 0, 0] == 72
+    assert s.depth_m.shape == (3, 5) and s.depth_m[0, 0] == 96.0
+    with pytest.raises(ValueError, match="scene of"):
+        scene.scene(header, values[:-1])

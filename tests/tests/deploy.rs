@@ -137,12 +137,13 @@ fn the_zenoh_tunnel_unit_verifies_bridges_exactly_the_outputs_and_is_hardened() 
 
     // Each output by its full name: a wildcard would also bridge <prefix>/claim and the pose
     // input, and what is not an output must not leave the device.
-    use rascene_proto::{points, radio_frame, status, voxel_grid, window};
+    use rascene_proto::{points, radio_frame, scene, status, voxel_grid, window};
     let outputs = [
         radio_frame::RADIO_FRAME_SERVICE,
         voxel_grid::VOXEL_GRID_SERVICE,
         points::POINTS_SERVICE,
         window::WINDOW_SERVICE,
+        scene::SCENE_SERVICE,
         status::STATUS_SERVICE,
     ];
     let expected: Vec<String> = outputs.iter().map(|s| radio_frame::service_name("rascene", s)).collect();

@@ -36,6 +36,7 @@ use rascene_proto::raw::{
     CalibrationHeader, ConfigHeader, RawFrameHeader, CALIBRATION_QOS, CALIBRATION_SERVICE, CONFIG_SERVICE, RAW_QOS,
     RAW_SERVICE,
 };
+use rascene_proto::scene::{SceneHeader, SCENE_SERVICE};
 use rascene_proto::status::{DaemonStatus, STATUS_SERVICE};
 use rascene_proto::voxel_grid::{VoxelGridHeader, VOXEL_GRID_SERVICE};
 use rascene_proto::window::{WindowHeader, WINDOW_SERVICE};
@@ -66,6 +67,7 @@ pub enum NativeKind {
     Points,
     Cir,
     Window,
+    Scene,
     Status,
     Raw,
     Calibration,
@@ -73,12 +75,13 @@ pub enum NativeKind {
 }
 
 impl NativeKind {
-    pub const ALL: [NativeKind; 9] = [
+    pub const ALL: [NativeKind; 10] = [
         NativeKind::RadioFrame,
         NativeKind::VoxelGrid,
         NativeKind::Points,
         NativeKind::Cir,
         NativeKind::Window,
+        NativeKind::Scene,
         NativeKind::Status,
         NativeKind::Raw,
         NativeKind::Calibration,
@@ -93,6 +96,7 @@ impl NativeKind {
             NativeKind::Points => POINTS_SERVICE,
             NativeKind::Cir => CIR_SERVICE,
             NativeKind::Window => WINDOW_SERVICE,
+            NativeKind::Scene => SCENE_SERVICE,
             NativeKind::Status => STATUS_SERVICE,
             NativeKind::Raw => RAW_SERVICE,
             NativeKind::Calibration => CALIBRATION_SERVICE,
@@ -107,6 +111,7 @@ impl NativeKind {
             NativeKind::Points => "rascene.Points",
             NativeKind::Cir => "rascene.Cir",
             NativeKind::Window => "rascene.Window",
+            NativeKind::Scene => "rascene.Scene",
             NativeKind::Status => "rascene.DaemonStatus",
             NativeKind::Raw => "rascene.RawFrame",
             NativeKind::Calibration => "rascene.Calibration",
@@ -125,6 +130,7 @@ impl NativeKind {
             NativeKind::Points => PointsHeader::layout(),
             NativeKind::Cir => CirHeader::layout(),
             NativeKind::Window => WindowHeader::layout(),
+            NativeKind::Scene => SceneHeader::layout(),
             NativeKind::Status => DaemonStatus::layout(),
             NativeKind::Raw => RawFrameHeader::layout(),
             NativeKind::Calibration => CalibrationHeader::layout(),
@@ -135,7 +141,9 @@ impl NativeKind {
     /// The schema: the header's layout and the payload's element (a scalar name or a layout).
     pub fn schema(self) -> String {
         let element = match self {
-            NativeKind::RadioFrame | NativeKind::VoxelGrid | NativeKind::Window => serde_json::json!("f32"),
+            NativeKind::RadioFrame | NativeKind::VoxelGrid | NativeKind::Window | NativeKind::Scene => {
+                serde_json::json!("f32")
+            }
             // Published as interleaved f32; described as what they are, so that the header's
             // `number_of_elements` counts the payload's elements, as for every other kind.
             NativeKind::Cir => serde_json::to_value(complex32_layout()).expect("a layout serialises"),
@@ -163,6 +171,7 @@ impl NativeKind {
                 | NativeKind::Points
                 | NativeKind::Cir
                 | NativeKind::Window
+                | NativeKind::Scene
                 | NativeKind::Raw
         )
     }
@@ -188,6 +197,7 @@ impl NativeKind {
         match self {
             NativeKind::Status => rascene_proto::status::QOS,
             NativeKind::Window => rascene_proto::window::QOS,
+            NativeKind::Scene => rascene_proto::scene::QOS,
             NativeKind::Raw => RAW_QOS,
             NativeKind::Calibration | NativeKind::Config => CALIBRATION_QOS,
             _ => OutputQos::RADIO_FRAME,
@@ -365,6 +375,7 @@ fn open_source(
         NativeKind::Points => subscribe::<Point, PointsHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Cir => subscribe::<f32, CirHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Window => subscribe::<f32, WindowHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
+        NativeKind::Scene => subscribe::<f32, SceneHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Status => subscribe::<u8, DaemonStatus>(node, prefix, kind, |h| h.sys_timestamp_ns),
         NativeKind::Raw => subscribe::<u8, RawFrameHeader>(node, prefix, kind, |h| h.stamp.sys_timestamp_ns),
         NativeKind::Calibration => subscribe::<u8, CalibrationHeader>(node, prefix, kind, |h| h.sys_timestamp_ns),
@@ -1000,6 +1011,7 @@ fn create_sink(
         NativeKind::Points => sink::<Point, PointsHeader>(publishing, kind, max_message),
         NativeKind::Cir => sink::<f32, CirHeader>(publishing, kind, max_message),
         NativeKind::Window => sink::<f32, WindowHeader>(publishing, kind, max_message),
+        NativeKind::Scene => sink::<f32, SceneHeader>(publishing, kind, max_message),
         NativeKind::Status => sink::<u8, DaemonStatus>(publishing, kind, max_message),
         NativeKind::Raw => sink::<u8, RawFrameHeader>(publishing, kind, max_message),
         NativeKind::Calibration => sink::<u8, CalibrationHeader>(publishing, kind, max_message),

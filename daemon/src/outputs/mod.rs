@@ -5,6 +5,8 @@
 //! - [`rascene_dsp::points`]: `<prefix>/points`, the frame's CFAR detections as a point cloud;
 //! - [`rascene_dsp::keyframe_window`]: `<prefix>/window`, at every keyframe the last keyframes' voxel grids (or radio
 //!   frames) with their poses and relative transforms;
+//! - [`rascene_dsp::fusion`]: `<prefix>/scene`, each window fused into the newest keyframe's
+//!   frame, on a thread of its own ([`scene`]);
 //! - `<prefix>/cir` (off by default, `[outputs.cir]`): every pair's CIR;
 //! - `<prefix>/raw`, `<prefix>/calibration` and `<prefix>/config` (off by default,
 //!   `[outputs.raw]`): every frame's Rx burst with the exact X it sent (payload or fill pattern),
@@ -12,6 +14,8 @@
 //!   reprocessing.
 //!
 //! Tables and the window's ring are built once at start; per frame nothing allocates.
+
+pub mod scene;
 
 use rascene_proto::calibration::CalibrationTable;
 use rascene_proto::cir::{CirHeader, CIR_SERVICE};
@@ -31,12 +35,14 @@ use rascene_proto::{Complex32, ConfigError};
 use serde::{Deserialize, Serialize};
 
 use crate::publisher::Publishing;
+use rascene_dsp::fusion::{FusionConfig, SceneFusion};
 use rascene_dsp::grid::Grid;
 use rascene_dsp::keyframe_window::{FrameLayout, KeyframeWindow, WindowConfig};
 use rascene_dsp::point_spread::PointSpread;
 use rascene_dsp::points::{PointDetector, PointsConfig};
 use rascene_dsp::voxel_grid::{VoxelGridConfig, VoxelResampler};
 use rascene_proto::ipc::{PublishError, SamplePublisher};
+use scene::SceneOutput;
 
 /// `[outputs]` in the config file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -45,6 +51,7 @@ pub struct OutputsConfig {
     pub voxel_grid: VoxelGridConfig,
     pub points: PointsConfig,
     pub window: WindowConfig,
+    pub scene: FusionConfig,
     pub cir: CirConfig,
     pub raw: RawConfig,
 }
@@ -74,7 +81,16 @@ impl OutputsConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.voxel_grid.validate()?;
         self.points.validate()?;
-        self.window.validate()
+        self.window.validate()?;
+        self.scene.validate()?;
+        if self.scene.enabled && !(self.window.enabled && self.voxel_grid.enabled) {
+            return Err(ConfigError::invalid(
+                "outputs.scene.enabled",
+                "the scene fuses the window's voxel grids: it needs [outputs.window] and [outputs.voxel_grid] \
+                 enabled (or set outputs.scene.enabled = false)",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -84,6 +100,7 @@ pub struct OutputTables {
     voxel_grid: Option<(VoxelResampler, VoxelGridHeader)>,
     points: Option<(PointDetector, PointsHeader)>,
     window: Option<KeyframeWindow>,
+    scene: Option<SceneFusion>,
     raw: Option<RawFrameHeader>,
     /// The fill pattern's X as a raw frame carries it ([`x_bytes`]), encoded once.
     fill_x: Vec<u8>,
@@ -116,6 +133,9 @@ impl OutputTables {
             };
             KeyframeWindow::new(&config.window, layout, frame_period_ns)
         });
+        // `OutputsConfig::validate` saw to it that the window holds voxel grids.
+        let scene = (config.scene.enabled && window.is_some() && config.voxel_grid.enabled)
+            .then(|| SceneFusion::new(&config.scene, &config.voxel_grid).expect("validated configuration"));
         let cir = config.cir.enabled.then(|| CirHeader {
             dims: [PAIRS as u32, grid.n_range as u32],
             number_of_elements: (PAIRS * grid.n_range) as u32,
@@ -129,6 +149,7 @@ impl OutputTables {
             voxel_grid,
             points,
             window,
+            scene,
             raw,
             fill_x: Vec::new(),
             calibration: None,
@@ -188,7 +209,11 @@ impl OutputTables {
         let window = match self.window {
             Some(window) => {
                 let publisher = publishing.create(WINDOW_SERVICE, window.max_len(), &rascene_proto::window::QOS)?;
-                Some(WindowOutput { window, publisher })
+                let scene = match self.scene {
+                    Some(fusion) => Some(SceneOutput::start(fusion, window.max_len(), publishing)?),
+                    None => None,
+                };
+                Some(WindowOutput { window, publisher, scene })
             }
             None => None,
         };
@@ -302,6 +327,8 @@ struct PointsOutput {
 struct WindowOutput {
     window: KeyframeWindow,
     publisher: SamplePublisher<f32, WindowHeader>,
+    /// `<prefix>/scene`, fused from each window.
+    scene: Option<SceneOutput>,
 }
 
 struct CirOutput {
@@ -324,9 +351,10 @@ impl Outputs {
         let voxel_grid = self.voxel_grid.iter().map(|v| v.publisher.service());
         let points = self.points.iter().map(|p| p.publisher.service());
         let window = self.window.iter().map(|w| w.publisher.service());
+        let scene = self.window.iter().filter_map(|w| w.scene.as_ref()).map(SceneOutput::service);
         let cir = self.cir.iter().map(|c| c.publisher.service());
         let raw = self.raw.iter().flat_map(|r| [r.frames.service(), r.calibrations.service(), r.configs.service()]);
-        voxel_grid.chain(points).chain(window).chain(cir).chain(raw).map(str::to_string).collect()
+        voxel_grid.chain(points).chain(window).chain(scene).chain(cir).chain(raw).map(str::to_string).collect()
     }
 
     /// Publishes the frame's Rx burst and the exact X it sent (`None`: the fill pattern, whose X
@@ -427,17 +455,16 @@ impl Outputs {
             if frame.is_measurement() && w.window.is_keyframe(frame.stamp.hw_timestamp_ns) {
                 match &self.voxel_grid {
                     Some(v) if w.window.layout().content == CONTENT_VOXEL_GRID => {
-                        w.window.store(frame, |slot| v.resampler.resample(cells, slot))
+                        w.window.store(frame, |slot| v.resampler.resample_into(cells, slot))
                     }
-                    _ => w.window.store(frame, |slot| {
-                        for (s, c) in slot.iter_mut().zip(cells) {
-                            s.write(*c);
-                        }
-                    }),
+                    _ => w.window.store(frame, |slot| slot.copy_from_slice(cells)),
                 }
-                let sent =
-                    w.publisher.publish_len(w.window.len(), w.window.header(), |out, _| w.window.write_payload(out));
+                let header = w.window.header();
+                let sent = w.publisher.publish_len(w.window.len(), header, |out, _| w.window.write_payload(out));
                 result = result.and(sent);
+                if let Some(scene) = &w.scene {
+                    scene.offer(&header, &w.window);
+                }
             }
         }
         result
