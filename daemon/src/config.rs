@@ -358,11 +358,14 @@ mod tests {
         assert!(e.contains("outputs.window.period_s") && e.contains("0.01 to 3600 s"), "{e}");
         let e = DaemonConfig::from_toml_str("[outputs.scene]\nmin_agreement = 2.0\n").unwrap_err().to_string();
         assert!(e.contains("outputs.scene.min_agreement") && e.contains("0 to 1"), "{e}");
-        // The scene fuses voxel grids: turning them off alone is refused, with the way out.
-        let e = DaemonConfig::from_toml_str("[outputs.voxel_grid]\nenabled = false\n").unwrap_err().to_string();
-        assert!(e.contains("outputs.scene.enabled") && e.contains("outputs.scene.enabled = false"), "{e}");
-        let both_off = "[outputs.voxel_grid]\nenabled = false\n[outputs.scene]\nenabled = false\n";
-        assert!(DaemonConfig::from_toml_str(both_off).is_ok());
+        // The scene fuses voxel grids: asked for without them it is refused, with the way out;
+        // left unset it follows them.
+        let asked = "[outputs.voxel_grid]\nenabled = false\n[outputs.scene]\nenabled = true\n";
+        let e = DaemonConfig::from_toml_str(asked).unwrap_err().to_string();
+        assert!(e.contains("outputs.scene.enabled") && e.contains("[outputs.voxel_grid]"), "{e}");
+        let unset = DaemonConfig::from_toml_str("[outputs.window]\nenabled = false\n").unwrap();
+        assert!(!unset.outputs.scene_enabled());
+        assert!(DaemonConfig::default().outputs.scene_enabled());
     }
 
     #[test]

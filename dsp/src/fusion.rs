@@ -59,9 +59,9 @@ const MEDIAN_STRIDE: usize = 7;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FusionConfig {
-    /// Publish `<prefix>/scene`, fused from every window (needs `[outputs.window]` and
-    /// `[outputs.voxel_grid]`).
-    pub enabled: bool,
+    /// Publish `<prefix>/scene`, fused from every window. Unset: whenever `[outputs.window]`
+    /// and `[outputs.voxel_grid]` are both enabled; `true` with either off is refused.
+    pub enabled: Option<bool>,
     /// Target voxels a source voxel reaches along each axis (the seed's R).
     pub radius_voxels: usize,
     /// The Gaussian kernel's sigma, voxels.
@@ -90,7 +90,7 @@ pub struct FusionConfig {
 impl Default for FusionConfig {
     fn default() -> Self {
         FusionConfig {
-            enabled: true,
+            enabled: None,
             radius_voxels: 2,
             sigma_voxels: 1.0,
             eta: 3.0,

@@ -149,8 +149,7 @@ fn a_10_dbsm_point_lights_the_voxel_that_contains_it() {
 fn a_disabled_voxel_grid_is_not_offered() {
     let mut config = test_config("novoxel");
     config.outputs.voxel_grid.enabled = false;
-    // The scene fuses voxel grids: without them it must be off too (the configuration says so).
-    config.outputs.scene.enabled = false;
+    // The scene fuses voxel grids: left unset, it is off without them.
     let sim = start_sim_daemon(config.clone(), point_scene(&[]), RunLimits::default());
     let prefix = &config.publish.service_prefix;
     assert!(OutputSubscriber::<f32, RadioFrameHeader>::open(prefix, RADIO_FRAME_SERVICE).is_some());

@@ -83,14 +83,23 @@ impl OutputsConfig {
         self.points.validate()?;
         self.window.validate()?;
         self.scene.validate()?;
-        if self.scene.enabled && !(self.window.enabled && self.voxel_grid.enabled) {
+        if self.scene.enabled == Some(true) && !self.scene_possible() {
             return Err(ConfigError::invalid(
                 "outputs.scene.enabled",
                 "the scene fuses the window's voxel grids: it needs [outputs.window] and [outputs.voxel_grid] \
-                 enabled (or set outputs.scene.enabled = false)",
+                 enabled (or leave outputs.scene.enabled unset, or false)",
             ));
         }
         Ok(())
+    }
+
+    fn scene_possible(&self) -> bool {
+        self.window.enabled && self.voxel_grid.enabled
+    }
+
+    /// Whether `<prefix>/scene` is published: as configured, by default whenever it can be.
+    pub fn scene_enabled(&self) -> bool {
+        self.scene.enabled.unwrap_or(true) && self.scene_possible()
     }
 }
 
@@ -133,8 +142,8 @@ impl OutputTables {
             };
             KeyframeWindow::new(&config.window, layout, frame_period_ns)
         });
-        // `OutputsConfig::validate` saw to it that the window holds voxel grids.
-        let scene = (config.scene.enabled && window.is_some() && config.voxel_grid.enabled)
+        let scene = config
+            .scene_enabled()
             .then(|| SceneFusion::new(&config.scene, &config.voxel_grid).expect("validated configuration"));
         let cir = config.cir.enabled.then(|| CirHeader {
             dims: [PAIRS as u32, grid.n_range as u32],
