@@ -33,12 +33,14 @@ from rascene import (
     Points,
     RadioFrameHeader,
     RecordingError,
+    Scene,
     VoxelGrid,
     open_recording,
     radio_frame_cells,
     strongest_cell,
 )
 from rascene.cir import CirHeader
+from rascene.scene import SceneHeader
 from rascene.points import MAGIC as POINTS_MAGIC
 from rascene.points import (
     POINT_DTYPE,
@@ -680,6 +682,7 @@ NATIVE_KINDS = [
     Kind.VOXEL_GRID,
     Kind.POINTS,
     Kind.WINDOW,
+    Kind.SCENE,
     Kind.STATUS,
     Kind.RAW,
     Kind.CALIBRATION,
@@ -752,6 +755,7 @@ def test_live_schemas_match_the_ctypes_mirrors(recorded: LiveRecording) -> None:
         Kind.VOXEL_GRID: VoxelGridHeader,
         Kind.POINTS: PointsHeader,
         Kind.CIR: CirHeader,
+        Kind.SCENE: SceneHeader,
         Kind.STATUS: DaemonStatus,
     }
     with open_recording(recorded.path) as recording:
@@ -765,7 +769,13 @@ def test_live_schemas_match_the_ctypes_mirrors(recorded: LiveRecording) -> None:
             assert layout.header_type == cls.type_name()  # type: ignore[operator]
             assert_same_layout(layout.header, cls)
             compared.append(kind)
-        assert set(compared) >= {Kind.RADIO_FRAME, Kind.VOXEL_GRID, Kind.POINTS, Kind.STATUS}
+        assert set(compared) >= {
+            Kind.RADIO_FRAME,
+            Kind.VOXEL_GRID,
+            Kind.POINTS,
+            Kind.SCENE,
+            Kind.STATUS,
+        }
         points = recording.layout(f"{recorded.prefix}/points")
         assert points.element_type == "rascene::Point"
         assert_same_layout(points.element, Point)
@@ -846,6 +856,20 @@ def test_live_recorded_outputs_decode_as_the_live_subscribers_yield_them(
             assert window.header.sequence == reference
             if reference in grids_by_sequence:
                 assert np.array_equal(window.data[-1], grids_by_sequence[reference].data)
+        # A scene per window (the last one's may come after the recorder stopped), each in its
+        # window's reference frame, the target occupied where the strongest voxel is.
+        scenes = list(recording.frames(Kind.SCENE))
+        assert len(scenes) >= len(windows) - 1
+        windows_by_sequence = {w.header.sequence: w for w in windows}
+        for scene in scenes:
+            assert isinstance(scene, Scene) and scene.occupied.shape == (64, 64, 32)
+            assert scene.header.sequence in windows_by_sequence
+            assert scene.header.frames == windows_by_sequence[scene.header.sequence].header.frames
+            x, y, z = scene.voxel_centres()
+            ix, iy, iz = np.unravel_index(int(np.argmax(scene.level_db)), scene.level_db.shape)
+            peak = np.array([x[ix], y[iy], z[iz]])
+            assert np.all(np.abs(peak - target) <= CLOUD_TOLERANCE_M), (peak, target)
+            assert scene.occupied[ix, iy, iz]
         (status,) = itertools.islice(recording.messages(kinds=[Kind.STATUS]), 1)
         with pytest.raises(ValueError, match="no typed sample for kind status"):
             decode(status)
