@@ -11,8 +11,9 @@
 
 use nalgebra::Vector3;
 
+use crate::materials::Material;
 use crate::motion::Pose;
-use crate::scene::{CornerShape, PointLike, Scene, SurfaceFrame};
+use crate::scene::{CornerShape, PointLike, Scene, Surface, SurfaceFrame, SurfaceOptics};
 
 /// The angular grid of a depth map, degrees. The default is the seed paper's field of view,
 /// +-60 deg azimuth and +-30 deg elevation, at 1 deg.
@@ -107,11 +108,7 @@ pub fn depth_map(scene: &Scene, pose: &Pose, fov: &FieldOfView) -> DepthMap {
         for column in 0..columns {
             let dir = pose.sensor_direction_to_world(&ray_direction(fov.azimuth_of(column), fov.elevation_of(row)));
             let origin = pose.position_m;
-            let nearest = surfaces
-                .iter()
-                .filter_map(|s| s.ray_hit(&origin, &dir))
-                .chain(objects.iter().filter_map(|o| object_hit(o, &origin, &dir)))
-                .fold(f64::INFINITY, f64::min);
+            let nearest = cast(&surfaces, &objects, &origin, &dir, None).unwrap_or(f64::INFINITY);
             depth_m.push(nearest as f32);
         }
     }
@@ -155,5 +152,270 @@ fn object_hit(object: &PointLike, origin: &Vector3<f64>, dir: &Vector3<f64>) -> 
                 })
                 .fold(None, |best: Option<f64>, t| Some(best.map_or(t, |b| b.min(t))))
         }
+    }
+}
+
+/// What a ray does at a surface, for the sensor whose ground truth is cast.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Encounter {
+    /// The surface returns the ray: a range.
+    Return,
+    /// The ray goes on through it (glass, for a near-infrared LiDAR).
+    PassThrough,
+    /// The ray is lost: reflected away specularly (polished metal off its normal).
+    Lost,
+}
+
+/// How a surface appears to a ray at incidence cosine `cos_incidence`: to the scene's geometry
+/// every surface returns; to a LiDAR glass is transparent and metal a mirror that returns only
+/// near its normal.
+fn encounter(surface: &Surface, cos_incidence: f64, lidar: Option<&LidarModel>) -> Encounter {
+    let Some(lidar) = lidar else { return Encounter::Return };
+    match surface.optics {
+        SurfaceOptics::Slab { material: Material::Glass, .. } => Encounter::PassThrough,
+        SurfaceOptics::Slab { material: Material::Metal, .. }
+            if cos_incidence < lidar.metal_max_incidence_deg.to_radians().cos() =>
+        {
+            Encounter::Lost
+        }
+        _ => Encounter::Return,
+    }
+}
+
+/// Range along the unit `dir` from `origin` to the first surface that returns the ray, `None`
+/// when it leaves the scene or is lost.
+fn cast(
+    surfaces: &[Surface],
+    objects: &[PointLike],
+    origin: &Vector3<f64>,
+    dir: &Vector3<f64>,
+    lidar: Option<&LidarModel>,
+) -> Option<f64> {
+    let mut hits: Vec<(f64, Encounter)> = surfaces
+        .iter()
+        .filter_map(|s| s.ray_hit(origin, dir).map(|t| (t, encounter(s, dir.dot(&s.normal).abs(), lidar))))
+        .chain(objects.iter().filter_map(|o| object_hit(o, origin, dir).map(|t| (t, Encounter::Return))))
+        .collect();
+    hits.sort_by(|a, b| a.0.total_cmp(&b.0));
+    hits.into_iter()
+        .find(|&(_, e)| e != Encounter::PassThrough)
+        .and_then(|(t, e)| (e == Encounter::Return).then_some(t))
+}
+
+/// A LiDAR like the seed's ground-truth sensor, an Ouster OS0-128: `channels` beams spread
+/// evenly over `vertical_fov_deg`, `columns` per revolution, returns between `min_range_m` and
+/// `max_range_m`. At its 865 nm glass is transparent (it ranges what lies behind) and polished
+/// metal a mirror (a return only within `metal_max_incidence_deg` of the normal).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LidarModel {
+    pub channels: usize,
+    pub vertical_fov_deg: [f64; 2],
+    pub columns: usize,
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+    pub metal_max_incidence_deg: f64,
+}
+
+impl LidarModel {
+    /// The OS0-128's data sheet: 128 channels over 90 deg (+-45), 1024 columns, 0.3 to 50 m.
+    pub fn os0_128() -> LidarModel {
+        LidarModel {
+            channels: 128,
+            vertical_fov_deg: [-45.0, 45.0],
+            columns: 1024,
+            min_range_m: 0.3,
+            max_range_m: 50.0,
+            metal_max_incidence_deg: 15.0,
+        }
+    }
+
+    /// Elevation of beam `channel` (0 the lowest), deg.
+    pub fn elevation_deg(&self, channel: usize) -> f64 {
+        let [low, high] = self.vertical_fov_deg;
+        low + (high - low) * channel as f64 / (self.channels - 1).max(1) as f64
+    }
+
+    /// Azimuth of column `column`, deg, in -180..180 (0 along the LiDAR's +y).
+    pub fn azimuth_deg(&self, column: usize) -> f64 {
+        -180.0 + 360.0 * column as f64 / self.columns as f64
+    }
+}
+
+/// One LiDAR scan from `pose` (the LiDAR's own, +y its column 0 direction, z up), cropped to
+/// `crop`: the returns as points in the LiDAR's frame, m. Beams with no return (out of range,
+/// lost on metal, nothing behind the glass) give no point, as the sensor gives none.
+pub fn lidar_scan(scene: &Scene, pose: &Pose, model: &LidarModel, crop: &FieldOfView) -> Vec<[f32; 3]> {
+    let surfaces: Vec<_> = scene.surfaces().into_iter().filter(|s| s.frame == SurfaceFrame::World).collect();
+    let objects = scene.point_likes();
+    let mut points = Vec::new();
+    for channel in 0..model.channels {
+        let elevation = model.elevation_deg(channel);
+        if elevation < crop.elevation_deg[0] || elevation > crop.elevation_deg[1] {
+            continue;
+        }
+        for column in 0..model.columns {
+            let azimuth = model.azimuth_deg(column);
+            if azimuth < crop.azimuth_deg[0] || azimuth > crop.azimuth_deg[1] {
+                continue;
+            }
+            let local = ray_direction(azimuth, elevation);
+            let dir = pose.sensor_direction_to_world(&local);
+            let range = cast(&surfaces, &objects, &pose.position_m, &dir, Some(model));
+            if let Some(r) = range.filter(|r| (model.min_range_m..=model.max_range_m).contains(r)) {
+                let p = local * r;
+                points.push([p.x as f32, p.y as f32, p.z as f32]);
+            }
+        }
+    }
+    points
+}
+
+/// A voxel grid in the sensor frame: `dims` voxels of edge `voxel_m` from the corner `origin_m`
+/// (the layout of `<prefix>/voxel_grid`, index `(ix * n_y + iy) * n_z + iz`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OccupancyGrid {
+    pub dims: [usize; 3],
+    pub voxel_m: f64,
+    pub origin_m: [f64; 3],
+}
+
+impl OccupancyGrid {
+    pub fn voxels(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    /// The voxel holding sensor-frame point `p`, if the grid does.
+    pub fn index_of(&self, p: [f64; 3]) -> Option<usize> {
+        let mut i = [0usize; 3];
+        for axis in 0..3 {
+            let f = ((p[axis] - self.origin_m[axis]) / self.voxel_m).floor();
+            if !(f >= 0.0 && f < self.dims[axis] as f64) {
+                return None;
+            }
+            i[axis] = f as usize;
+        }
+        Some((i[0] * self.dims[1] + i[1]) * self.dims[2] + i[2])
+    }
+
+    /// 1 for every voxel holding one of `points` (sensor frame), else 0.
+    pub fn voxelise(&self, points: impl IntoIterator<Item = [f64; 3]>) -> Vec<u8> {
+        let mut occupied = vec![0u8; self.voxels()];
+        for p in points {
+            if let Some(v) = self.index_of(p) {
+                occupied[v] = 1;
+            }
+        }
+        occupied
+    }
+}
+
+/// The surfaces the sensor at `pose` sees over `fov`, as occupancy of `grid`: the first hits of
+/// rays every `resolution_deg` (fine enough that neighbouring hits lie closer than a voxel)
+/// voxelised in the sensor frame. This is the seed's ground truth, a LiDAR's visible surfaces,
+/// with the scene's exact geometry in place of a LiDAR.
+pub fn visible_occupancy(scene: &Scene, pose: &Pose, fov: &FieldOfView, grid: &OccupancyGrid) -> Vec<u8> {
+    let fine = FieldOfView { resolution_deg: fov.resolution_deg.min(0.25), ..*fov };
+    let map = depth_map(scene, pose, &fine);
+    let points = (0..fine.elevation_cells()).flat_map(|row| {
+        let map = &map;
+        (0..fine.azimuth_cells()).filter_map(move |column| {
+            let range = map.at(column, row) as f64;
+            range.is_finite().then(|| {
+                let p = ray_direction(fine.azimuth_of(column), fine.elevation_of(row)) * range;
+                [p.x, p.y, p.z]
+            })
+        })
+    });
+    grid.voxelise(points)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{BoxObject, Room};
+
+    /// A plasterboard room with a metal front wall 4 m ahead and a glass right wall, and a metal
+    /// cabinet face-on 2.5 m ahead on the boresight.
+    fn room() -> Scene {
+        let mut scene = Scene::empty();
+        scene.rooms.push(Room {
+            min_m: [-2.0, -1.0, -1.0],
+            max_m: [2.0, 4.0, 1.5],
+            material: Material::Plasterboard,
+            floor_material: None,
+            ceiling_material: None,
+            left_material: None,
+            right_material: Some(Material::Glass),
+            front_material: Some(Material::Metal),
+            back_material: None,
+            thickness_m: None,
+            roughness: None,
+        });
+        scene.boxes.push(BoxObject {
+            centre_m: [0.0, 2.75, 0.0],
+            size_m: [0.6, 0.5, 1.0],
+            yaw_deg: 0.0,
+            material: Material::Metal,
+            thickness_m: None,
+            roughness: None,
+        });
+        scene
+    }
+
+    #[test]
+    fn the_visible_surfaces_occupy_their_voxels_and_what_hides_behind_them_does_not() {
+        let grid = OccupancyGrid { dims: [64, 64, 32], voxel_m: 0.12, origin_m: [-3.84, 0.0, -1.92] };
+        let occupied = visible_occupancy(&room(), &Pose::identity(), &FieldOfView::default(), &grid);
+        // The cabinet's face at y = 2.5 m on the boresight (voxel 2.40..2.52 m).
+        assert_eq!(occupied[grid.index_of([0.0, 2.46, 0.0]).unwrap()], 1);
+        // Behind it, the front wall is hidden on the boresight; beside it, seen.
+        assert_eq!(occupied[grid.index_of([0.0, 3.98, 0.0]).unwrap()], 0);
+        assert_eq!(occupied[grid.index_of([-1.5, 3.98, 0.0]).unwrap()], 1);
+        // Free space between.
+        assert_eq!(occupied[grid.index_of([0.0, 1.5, 0.0]).unwrap()], 0);
+        // Surfaces, not volumes: a few thousand voxels of the 131072.
+        let count = occupied.iter().filter(|&&o| o == 1).count();
+        assert!((1000..20_000).contains(&count), "{count} voxels");
+    }
+
+    #[test]
+    fn a_lidar_sees_through_glass_loses_metal_off_its_normal_and_ranges_the_rest() {
+        let scene = room();
+        let model = LidarModel::os0_128();
+        let crop = FieldOfView::default();
+        let points = lidar_scan(&scene, &Pose::identity(), &model, &crop);
+        // Beams over +-30 deg of elevation: 84 of the 128, 90 / 127 = 0.709 deg apart.
+        let rows = (0..model.channels).filter(|&c| model.elevation_deg(c).abs() <= 30.0).count();
+        assert_eq!(rows, 84);
+        let near = |x: f32, y: f32, z: f32, d: f32| {
+            points.iter().any(|p| ((p[0] - x).powi(2) + (p[1] - y).powi(2) + (p[2] - z).powi(2)).sqrt() < d)
+        };
+        // The cabinet face-on on the boresight: ranged at 2.5 m.
+        assert!(near(0.0, 2.5, 0.0, 0.05));
+        // Through the glass wall at x = 2 (seen from 39 deg of azimuth on, at the height of the
+        // sensor) the beams find nothing beyond it: no return there at all.
+        let through_glass = points
+            .iter()
+            .filter(|p| {
+                p[0].atan2(p[1]).to_degrees() > 40.0 && (p[2] / p[1].hypot(p[0])).atan().to_degrees().abs() < 10.0
+            })
+            .count();
+        assert_eq!(through_glass, 0);
+        // The plasterboard wall at x = -2 is ranged.
+        assert!(points.iter().any(|p| (p[0] + 2.0).abs() < 0.02));
+        // The metal front wall returns only within 15 deg of its normal; off it, it is lost.
+        let on_front: Vec<f32> = points
+            .iter()
+            .filter(|p| (p[1] - 4.0).abs() < 0.01 && p[0].abs() < 1.95 && p[2] > -0.95 && p[2] < 1.45)
+            .map(|p| (p[1] / (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt()).acos().to_degrees())
+            .collect();
+        assert!(!on_front.is_empty(), "the metal wall face-on is ranged");
+        assert!(on_front.iter().all(|&off_normal| off_normal <= 15.01), "{on_front:?}");
+        assert!(points.iter().filter(|p| p[1] > 3.9).count() < 2000);
+        // The scene's own geometry (no LiDAR) sees the glass wall.
+        let map = depth_map(&scene, &Pose::identity(), &crop);
+        let column = crop.azimuth_cells() - 1;
+        let row = crop.elevation_cells() / 2;
+        assert!((map.at(column, row) - 2.0 / 60f32.to_radians().sin()).abs() < 0.01);
     }
 }

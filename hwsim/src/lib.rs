@@ -26,6 +26,7 @@
 
 pub mod board;
 pub mod channel;
+pub mod dataset;
 mod dma_memory;
 pub mod faults;
 pub mod ground_truth;

@@ -10,6 +10,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use nix::sys::signal::{SigSet, Signal};
+use rascene_hwsim::dataset::{DatasetSpec, Split};
 use rascene_hwsim::serve::{EmulatedBoard, ServeFileConfig};
 use rascene_hwsim::Pacing;
 use tracing::{error, info};
@@ -26,6 +27,29 @@ enum Command {
     /// Serve the board under DIR as UIO, u-dma-buf and spidev stand-ins; run
     /// `rascened --config DIR/rascened.toml` against it.
     Serve(ServeArgs),
+    /// Write a synthetic collection's environments (rooms, furniture, hand-cart trajectories)
+    /// as scene files under DIR, `env-NN.toml`, and their split as `split.toml`; run each with
+    /// `rascened --sim --scene DIR/env-NN.toml`.
+    Dataset(DatasetArgs),
+}
+
+#[derive(Args, Debug)]
+struct DatasetArgs {
+    /// Directory to write to; created if absent.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// The collection's seed: the same seed writes the same environments.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Environments in all.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    environments: u64,
+    /// Of them, the unseen ones to test on.
+    #[arg(long, default_value_t = 8)]
+    test_environments: u64,
+    /// Length of each trajectory, s.
+    #[arg(long, default_value_t = 40.0)]
+    duration_s: f64,
 }
 
 #[derive(Args, Debug)]
@@ -58,8 +82,11 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .init();
-    let Command::Serve(args) = Cli::parse().command;
-    match serve(args) {
+    let result = match Cli::parse().command {
+        Command::Serve(args) => serve(args),
+        Command::Dataset(args) => dataset(args),
+    };
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
             error!("{message}");
@@ -112,4 +139,54 @@ fn serve(args: ServeArgs) -> Result<(), String> {
     };
     served.remove_files().map_err(|e| format!("cannot remove the contents of {}: {e}", args.dir.display()))?;
     result
+}
+
+fn dataset(args: DatasetArgs) -> Result<(), String> {
+    if args.test_environments > args.environments {
+        return Err(format!(
+            "--test-environments {}: at most --environments ({})",
+            args.test_environments, args.environments
+        ));
+    }
+    if !(1.0..=3600.0).contains(&args.duration_s) {
+        return Err(format!("--duration-s {}: accepted 1 to 3600 s", args.duration_s));
+    }
+    let spec = DatasetSpec {
+        seed: args.seed,
+        environments: args.environments as usize,
+        test_environments: args.test_environments as usize,
+        duration_s: args.duration_s,
+        ..DatasetSpec::default()
+    };
+    std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    let (mut train, mut test) = (Vec::new(), Vec::new());
+    for index in 0..spec.environments {
+        let environment = spec.environment(index);
+        let name = format!("env-{index:02}");
+        let text = toml::to_string(&environment.scene).map_err(|e| format!("{name}: {e}"))?;
+        let path = args.out.join(format!("{name}.toml"));
+        let header = format!(
+            "# {name} of the collection of seed {} ({} split): room {:.2} x {:.2} x {:.2} m, {} boxes, {} spheres, \
+             {} corner reflectors, a {:.0} s hand-cart trajectory. Written by `hwsim dataset`.\n",
+            spec.seed,
+            environment.split.name(),
+            environment.room_max_m[0] - environment.room_min_m[0],
+            environment.room_max_m[1] - environment.room_min_m[1],
+            environment.room_max_m[2] - environment.room_min_m[2],
+            environment.scene.boxes.len(),
+            environment.scene.spheres.len(),
+            environment.scene.corner_reflectors.len(),
+            spec.duration_s,
+        );
+        std::fs::write(&path, header + &text).map_err(|e| format!("{}: {e}", path.display()))?;
+        match environment.split {
+            Split::Train => train.push(name),
+            Split::Test => test.push(name),
+        }
+    }
+    let split = format!("seed = {}\ntrain = {train:?}\ntest = {test:?}\n", spec.seed);
+    let path = args.out.join("split.toml");
+    std::fs::write(&path, split).map_err(|e| format!("{}: {e}", path.display()))?;
+    info!(environments = spec.environments, train = train.len(), test = test.len(), out = %args.out.display(), "written");
+    Ok(())
 }
