@@ -11,6 +11,8 @@
 
 use nalgebra::Vector3;
 
+use rascene_proto::voxel_grid::VoxelGridHeader;
+
 use crate::materials::Material;
 use crate::motion::Pose;
 use crate::scene::{CornerShape, PointLike, Scene, Surface, SurfaceFrame, SurfaceOptics};
@@ -270,50 +272,23 @@ pub fn lidar_scan(scene: &Scene, pose: &Pose, model: &LidarModel, crop: &FieldOf
     points
 }
 
-/// A voxel grid in the sensor frame: `dims` voxels of edge `voxel_m` from the corner `origin_m`
-/// (the layout of `<prefix>/voxel_grid`, index `(ix * n_y + iy) * n_z + iz`).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OccupancyGrid {
-    pub dims: [usize; 3],
-    pub voxel_m: f64,
-    pub origin_m: [f64; 3],
-}
-
-impl OccupancyGrid {
-    pub fn voxels(&self) -> usize {
-        self.dims.iter().product()
-    }
-
-    /// The voxel holding sensor-frame point `p`, if the grid does.
-    pub fn index_of(&self, p: [f64; 3]) -> Option<usize> {
-        let mut i = [0usize; 3];
-        for axis in 0..3 {
-            let f = ((p[axis] - self.origin_m[axis]) / self.voxel_m).floor();
-            if !(f >= 0.0 && f < self.dims[axis] as f64) {
-                return None;
-            }
-            i[axis] = f as usize;
+/// 1 for every voxel of `grid` (the layout of `<prefix>/voxel_grid`, sensor frame) holding one
+/// of `points`, else 0, in the grid's index order.
+pub fn voxelise(grid: &VoxelGridHeader, points: impl IntoIterator<Item = [f64; 3]>) -> Vec<u8> {
+    let mut occupied = vec![0u8; grid.dims.iter().map(|&n| n as usize).product()];
+    for p in points {
+        if let Some((ix, iy, iz)) = grid.voxel_containing(p.map(|c| c as f32)) {
+            occupied[grid.index(ix, iy, iz)] = 1;
         }
-        Some((i[0] * self.dims[1] + i[1]) * self.dims[2] + i[2])
     }
-
-    /// 1 for every voxel holding one of `points` (sensor frame), else 0.
-    pub fn voxelise(&self, points: impl IntoIterator<Item = [f64; 3]>) -> Vec<u8> {
-        let mut occupied = vec![0u8; self.voxels()];
-        for p in points {
-            if let Some(v) = self.index_of(p) {
-                occupied[v] = 1;
-            }
-        }
-        occupied
-    }
+    occupied
 }
 
 /// The surfaces the sensor at `pose` sees over `fov`, as occupancy of `grid`: the first hits of
 /// rays every `resolution_deg` (fine enough that neighbouring hits lie closer than a voxel)
 /// voxelised in the sensor frame. This is the seed's ground truth, a LiDAR's visible surfaces,
 /// with the scene's exact geometry in place of a LiDAR.
-pub fn visible_occupancy(scene: &Scene, pose: &Pose, fov: &FieldOfView, grid: &OccupancyGrid) -> Vec<u8> {
+pub fn visible_occupancy(scene: &Scene, pose: &Pose, fov: &FieldOfView, grid: &VoxelGridHeader) -> Vec<u8> {
     let fine = FieldOfView { resolution_deg: fov.resolution_deg.min(0.25), ..*fov };
     let map = depth_map(scene, pose, &fine);
     let points = (0..fine.elevation_cells()).flat_map(|row| {
@@ -326,7 +301,7 @@ pub fn visible_occupancy(scene: &Scene, pose: &Pose, fov: &FieldOfView, grid: &O
             })
         })
     });
-    grid.voxelise(points)
+    voxelise(grid, points)
 }
 
 #[cfg(test)]
@@ -364,15 +339,20 @@ mod tests {
 
     #[test]
     fn the_visible_surfaces_occupy_their_voxels_and_what_hides_behind_them_does_not() {
-        let grid = OccupancyGrid { dims: [64, 64, 32], voxel_m: 0.12, origin_m: [-3.84, 0.0, -1.92] };
+        let grid =
+            VoxelGridHeader { dims: [64, 64, 32], voxel_m: 0.12, origin_m: [-3.84, 0.0, -1.92], ..Default::default() };
         let occupied = visible_occupancy(&room(), &Pose::identity(), &FieldOfView::default(), &grid);
+        let at = |p: [f32; 3]| {
+            let (ix, iy, iz) = grid.voxel_containing(p).unwrap();
+            occupied[grid.index(ix, iy, iz)]
+        };
         // The cabinet's face at y = 2.5 m on the boresight (voxel 2.40..2.52 m).
-        assert_eq!(occupied[grid.index_of([0.0, 2.46, 0.0]).unwrap()], 1);
+        assert_eq!(at([0.0, 2.46, 0.0]), 1);
         // Behind it, the front wall is hidden on the boresight; beside it, seen.
-        assert_eq!(occupied[grid.index_of([0.0, 3.98, 0.0]).unwrap()], 0);
-        assert_eq!(occupied[grid.index_of([-1.5, 3.98, 0.0]).unwrap()], 1);
+        assert_eq!(at([0.0, 3.98, 0.0]), 0);
+        assert_eq!(at([-1.5, 3.98, 0.0]), 1);
         // Free space between.
-        assert_eq!(occupied[grid.index_of([0.0, 1.5, 0.0]).unwrap()], 0);
+        assert_eq!(at([0.0, 1.5, 0.0]), 0);
         // Surfaces, not volumes: a few thousand voxels of the 131072.
         let count = occupied.iter().filter(|&&o| o == 1).count();
         assert!((1000..20_000).contains(&count), "{count} voxels");
