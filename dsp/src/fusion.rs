@@ -38,7 +38,7 @@
 
 use std::mem::MaybeUninit;
 
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3};
 use rascene_proto::error::check_range;
 use rascene_proto::geometry::direction;
 use rascene_proto::scene::{section, SceneHeader};
@@ -46,6 +46,7 @@ use rascene_proto::window::{WindowHeader, CONTENT_VOXEL_GRID, MAX_WINDOW_FRAMES}
 use rascene_proto::ConfigError;
 use serde::{Deserialize, Serialize};
 
+use crate::keyframe_window::isometry;
 use crate::voxel_grid::VoxelGridConfig;
 
 /// Frames one window can fuse: the agreement and observation masks are 16 bits.
@@ -256,8 +257,13 @@ impl SceneFusion {
 
     /// The reference-frame centre of voxel `index` (the voxel grid's order), m.
     pub fn voxel_centre(&self, index: usize) -> Point3<f64> {
+        self.centre(self.voxel_of(index))
+    }
+
+    /// (ix, iy, iz) of voxel `index` (the voxel grid's order).
+    fn voxel_of(&self, index: usize) -> [usize; 3] {
         let n = self.dims;
-        self.centre([index / (n[1] * n[2]), (index / n[2]) % n[1], index % n[2]])
+        [index / (n[1] * n[2]), (index / n[2]) % n[1], index % n[2]]
     }
 
     /// The voxel holding reference-frame point `p`, if the grid does.
@@ -322,9 +328,7 @@ impl SceneFusion {
             let reference_from_frame = if s + 1 == count {
                 Isometry3::identity()
             } else if slot.relative_valid == 1 {
-                let [x, y, z, w] = slot.relative_orientation_xyzw;
-                let rotation = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-                Isometry3::from_parts(Translation3::from(Vector3::from(slot.relative_position_m)), rotation)
+                isometry(slot.relative_position_m, slot.relative_orientation_xyzw)
             } else {
                 continue;
             };
@@ -457,8 +461,7 @@ impl SceneFusion {
             if weight < min_weight {
                 continue;
             }
-            let source = [s / (self.dims[1] * self.dims[2]), (s / self.dims[2]) % self.dims[1], s % self.dims[2]];
-            let target = self.voxel_coordinates(&(frame.reference_from_frame * self.centre(source)));
+            let target = self.voxel_coordinates(&(frame.reference_from_frame * self.voxel_centre(s)));
             let agrees = level_db >= agree_db;
             // The target voxels whose centres lie within the radius of the warped point. K_sigma
             // is separable: a few exponentials per axis, not one per neighbour.
@@ -570,6 +573,7 @@ fn ray_span(direction: [f64; 3], low: [f64; 3], high: [f64; 3]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
     /// A small grid: 32 x 40 x 16 voxels of 12 cm, x -1.92..1.92, y 0..4.8, z -0.96..0.96 m.
     fn grid() -> VoxelGridConfig {

@@ -244,12 +244,15 @@ impl KeyframeWindow {
 
 /// G: the slot's pose as a rigid transform sensor -> world, when valid.
 fn pose_of(slot: &WindowSlot) -> Option<Isometry3<f64>> {
-    if slot.stamp.flags & FLAG_POSE_VALID == 0 {
-        return None;
-    }
-    let [x, y, z, w] = slot.stamp.orientation_xyzw;
+    (slot.stamp.flags & FLAG_POSE_VALID != 0).then(|| isometry(slot.stamp.position_m, slot.stamp.orientation_xyzw))
+}
+
+/// The rigid transform of a translation and a unit quaternion x, y, z, w, as the headers carry
+/// poses (G) and relative transforms (T_r<-i).
+pub fn isometry(position_m: [f64; 3], orientation_xyzw: [f64; 4]) -> Isometry3<f64> {
+    let [x, y, z, w] = orientation_xyzw;
     let rotation = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-    Some(Isometry3::from_parts(Translation3::from(slot.stamp.position_m), rotation))
+    Isometry3::from_parts(Translation3::from(position_m), rotation)
 }
 
 #[cfg(test)]

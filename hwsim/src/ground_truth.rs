@@ -193,14 +193,13 @@ fn cast(
     dir: &Vector3<f64>,
     lidar: Option<&LidarModel>,
 ) -> Option<f64> {
-    let mut hits: Vec<(f64, Encounter)> = surfaces
+    // What the ray passes through does not stop it: the nearest of the rest decides.
+    surfaces
         .iter()
         .filter_map(|s| s.ray_hit(origin, dir).map(|t| (t, encounter(s, dir.dot(&s.normal).abs(), lidar))))
         .chain(objects.iter().filter_map(|o| object_hit(o, origin, dir).map(|t| (t, Encounter::Return))))
-        .collect();
-    hits.sort_by(|a, b| a.0.total_cmp(&b.0));
-    hits.into_iter()
-        .find(|&(_, e)| e != Encounter::PassThrough)
+        .filter(|&(_, e)| e != Encounter::PassThrough)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
         .and_then(|(t, e)| (e == Encounter::Return).then_some(t))
 }
 

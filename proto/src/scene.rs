@@ -7,6 +7,7 @@
 //! window's ([`crate::window::QOS`]): one scene per keyframe, 2 MiB with the default grid.
 
 use crate::radio_frame::{FrameStamp, OutputQos};
+use crate::voxel_grid::VoxelGridHeader;
 // The derive names the trait unqualified.
 #[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -139,6 +140,19 @@ impl SceneHeader {
     /// The depth map of a payload, m, NaN where a ray meets no occupied voxel.
     pub fn depth_map<'a>(&self, payload: &'a [f32]) -> &'a [f32] {
         &payload[section::VOXEL_SECTIONS * self.voxels()..][..self.rays()]
+    }
+
+    /// The scene's voxel grid as the voxel grid's own header describes it (index, voxel, centre,
+    /// containing voxel), in the reference keyframe's sensor frame.
+    pub fn grid(&self) -> VoxelGridHeader {
+        VoxelGridHeader {
+            stamp: self.stamp,
+            dims: self.dims,
+            number_of_elements: self.voxels() as u32,
+            origin_m: self.origin_m,
+            voxel_m: self.voxel_m,
+            ..VoxelGridHeader::default()
+        }
     }
 
     /// Azimuth and elevation (deg) of ray (a, e) of the depth map.

@@ -6,11 +6,11 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Point3;
+use rascene_dsp::keyframe_window::isometry;
 use rascene_hwsim::motion::{Trajectory, Waypoint};
 use rascene_proto::geometry::spherical;
 use rascene_proto::ipc::{consumer_node, subscribe_when_created, SampleSubscriber};
-use rascene_proto::radio_frame::FrameStamp;
 use rascene_proto::scene::{section, SceneHeader, MAGIC, SCENE_SERVICE, VERSION};
 use rascene_proto::window::{WindowHeader, WINDOW_SERVICE};
 use rascene_tests::{point_scene, start_sim_daemon, test_config};
@@ -36,12 +36,6 @@ fn turning_trajectory() -> Trajectory {
         ],
         ..Trajectory::default()
     }
-}
-
-fn pose_of(stamp: &FrameStamp) -> Isometry3<f64> {
-    let [x, y, z, w] = stamp.orientation_xyzw;
-    let rotation = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-    Isometry3::from_parts(Translation3::from(Vector3::from(stamp.position_m)), rotation)
 }
 
 fn subscriber<H: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
@@ -104,16 +98,16 @@ fn a_moving_sensor_fuses_its_keyframes_where_the_targets_are_in_the_newest_frame
         // The scene is its window's, in the window's reference frame.
         let window = window.expect("the window of the scene's reference keyframe was received");
         assert_eq!(h.stamp, window.stamp);
-        let reference = pose_of(&h.stamp);
+        let reference = isometry(h.stamp.position_m, h.stamp.orientation_xyzw);
         let level = h.voxel_section(payload, section::LEVEL_DB);
         let occupied = h.voxel_section(payload, section::OCCUPIED);
         let observing = h.voxel_section(payload, section::OBSERVING);
         let agreeing = h.voxel_section(payload, section::AGREEING);
         let depth = h.depth_map(payload);
+        let grid = h.grid();
         let centre = |v: usize| {
-            let (n_y, n_z) = (h.dims[1] as usize, h.dims[2] as usize);
-            let i = [v / (n_y * n_z), (v / n_z) % n_y, v % n_z];
-            Point3::from(Vector3::from_fn(|k, _| h.origin_m[k] as f64 + (i[k] as f64 + 0.5) * h.voxel_m as f64))
+            let (ix, iy, iz) = grid.voxel(v);
+            Point3::from(grid.centre_m(ix, iy, iz).map(f64::from))
         };
         for (world, _) in TARGETS {
             let expected = reference.inverse() * Point3::from(world);
