@@ -190,15 +190,21 @@ fn a_hundred_megabytes_reach_the_peer_identical_and_in_order_while_sensing_keeps
         elapsed.as_secs_f64()
     );
 
-    // Sensing kept its frame rate (the daemon dropped and lost no frame, by its own count: this
-    // watcher, starved on a loaded host, may lose samples of its own from its 4-deep buffer;
-    // 10 frames/s of wall time over the sequence it saw) and its target at 3 m, 20 degrees.
+    // Sensing kept its frame rate and its target at 3 m, 20 degrees. By the daemon's own count:
+    // its processing fell behind on no frame, and at most 1 in 100 frame starts went by without
+    // the acquisition (the real-time simulated board, like the FPGA, starts a frame on its period
+    // whether or not S2MM was re-armed; on a 2-core host with the test, the simulator and the
+    // stream sharing the cores, a thread may now and then miss one: CI once saw 1 in a run). This
+    // watcher, starved on a loaded host, may lose samples of its own from its 4-deep buffer; the
+    // rate is over the sequence it saw, in wall time.
     assert!(frames.len() >= 10, "frames seen while the payload streamed: {}", frames.len());
     let status = rascene_tests::receive_status(&prefix, STARTUP_TIMEOUT);
-    assert_eq!(
-        (status.dropped_processing_behind, status.lost_in_sequence),
-        (0, 0),
-        "the daemon dropped or lost frames while the payload streamed"
+    assert_eq!(status.dropped_processing_behind, 0, "the daemon's processing fell behind while the payload streamed");
+    let frame_starts = frames.last().unwrap().0 - frames[0].0 + 1;
+    assert!(
+        status.lost_in_sequence * 100 <= frame_starts,
+        "{} of {frame_starts} frame starts went by without the acquisition while the payload streamed",
+        status.lost_in_sequence
     );
     let span = frames.last().unwrap().1.duration_since(frames[0].1).as_secs_f64();
     let rate_fps = (frames.last().unwrap().0 - frames[0].0) as f64 / span;
