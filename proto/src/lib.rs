@@ -26,6 +26,7 @@ pub mod cir;
 pub mod error;
 pub mod files;
 pub mod geometry;
+pub mod ground_truth;
 #[cfg(feature = "ipc")]
 pub mod ipc;
 pub mod layout;

@@ -152,14 +152,7 @@ impl NativeKind {
                 serde_json::json!("u8")
             }
         };
-        let mut schema = serde_json::json!({ "header": self.header_layout(), "payload": { "element": element } });
-        if self.has_radio_frame_flags() {
-            // The header's `flags` are the radio frame's: their bits, by name.
-            let bits: serde_json::Map<String, serde_json::Value> =
-                FLAG_NAMES.iter().map(|&(bit, name)| (name.to_string(), bit.into())).collect();
-            schema["flags"] = bits.into();
-        }
-        schema.to_string()
+        native_schema(self.header_layout(), element, self.has_radio_frame_flags())
     }
 
     /// The header's `flags` field holds the radio frame's `FLAG_*` bits.
@@ -208,6 +201,19 @@ impl NativeKind {
     fn is_raw(self) -> bool {
         matches!(self, NativeKind::Raw | NativeKind::Calibration | NativeKind::Config)
     }
+}
+
+/// The schema of a native channel (`RECORDING.md`): the header's layout, the payload's element
+/// (a scalar name or a layout) and, where the header's `flags` hold the radio frame's bits, their
+/// names.
+pub fn native_schema(header: StructLayout, element: serde_json::Value, radio_frame_flags: bool) -> String {
+    let mut schema = serde_json::json!({ "header": header, "payload": { "element": element } });
+    if radio_frame_flags {
+        let bits: serde_json::Map<String, serde_json::Value> =
+            FLAG_NAMES.iter().map(|&(bit, name)| (name.to_string(), bit.into())).collect();
+        schema["flags"] = bits.into();
+    }
+    schema.to_string()
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -1081,6 +1087,11 @@ impl Recording {
         }
         let schema =
             channel.schema.as_ref().ok_or_else(|| self.format_error(format!("{} has no schema", channel.topic)))?;
+        if schema.name == rascene_proto::ground_truth::SCHEMA_NAME {
+            // A dataset's truth (RECORDING.md "Datasets"), not a service: read by the dataset
+            // tools, passed over by replay and the rest.
+            return Ok(None);
+        }
         let kind = NativeKind::from_schema_name(&schema.name)
             .ok_or_else(|| self.format_error(format!("{}: unknown schema {}", channel.topic, schema.name)))?;
         if !kind.has_schema(&schema.data) {

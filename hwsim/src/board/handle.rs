@@ -68,6 +68,7 @@ impl SimBoard {
             frames_started: 0,
             recent_frames: std::collections::VecDeque::with_capacity(GROUND_TRUTH_FRAMES),
             generations_at_last_start: (0, 0),
+            software_deadline: None,
             pending_faults: std::collections::VecDeque::new(),
             pending_comm_faults: std::collections::VecDeque::new(),
             frame_request: false,

@@ -21,6 +21,10 @@ pub(super) struct BoardState {
     /// starts early only for transfers armed since then, so transfers a frame start left in place
     /// (a refused frame, a short S2MM) wait for the real period instead of retriggering at once.
     pub(super) generations_at_last_start: (u64, u64),
+    /// In Fast pacing, the software is waited for until one frame period after the last frame's
+    /// burst completed (the synthesis can take longer than a period): a frame start that finds
+    /// the DMA not re-armed before then is not "the period passed" but "the board computed".
+    pub(super) software_deadline: Option<Instant>,
     /// Injected frame faults, oldest first ([`SimBoard::inject`]).
     pub(super) pending_faults: std::collections::VecDeque<Fault>,
     /// Injected communication faults, oldest first: each hits the next transfer started.
@@ -93,6 +97,7 @@ impl BoardState {
         self.core.adc_clip_count = 0;
         self.core.adc_clipped = false;
         self.core.frames_dropped = 0;
+        self.software_deadline = None;
         self.core.comm_control = 0;
         self.core.comm_symbols = 0;
     }
@@ -438,14 +443,30 @@ impl BoardState {
         let armed = self.mm2s.transfer.is_some()
             && self.s2mm.transfer.as_ref().is_some_and(|t| !t.stuck)
             && (self.mm2s.generation, self.s2mm.generation) != self.generations_at_last_start;
-        (pacing == Pacing::Fast && armed) || now >= self.clock.wall_at(self.core.next_frame_ticks)
+        (pacing == Pacing::Fast && armed) || now >= self.period_start(pacing)
+    }
+
+    /// When the next frame starts without waiting for the DMA to be re-armed: at its period, in
+    /// Fast pacing not before the software had a period after the last burst.
+    fn period_start(&self, pacing: Pacing) -> Instant {
+        let period = self.clock.wall_at(self.core.next_frame_ticks);
+        match (pacing, self.software_deadline) {
+            (Pacing::Fast, Some(deadline)) => period.max(deadline),
+            _ => period,
+        }
+    }
+
+    /// In Fast pacing: the frame's burst has just completed at `now`.
+    pub(super) fn burst_completed(&mut self, now: Instant) {
+        let period_ns = self.clock.ns(self.core.frame_period.max(1) as u64);
+        self.software_deadline = Some(now + std::time::Duration::from_nanos(period_ns));
     }
 
     /// The next instant the board thread must look at its state.
-    pub(super) fn next_wakeup(&self, now: Instant) -> Instant {
+    pub(super) fn next_wakeup(&self, now: Instant, pacing: Pacing) -> Instant {
         let mut wake = now + IDLE_POLL;
         if self.core.enable {
-            wake = wake.min(self.clock.wall_at(self.core.next_frame_ticks));
+            wake = wake.min(self.period_start(pacing));
         }
         if let Some(deadline) = self.core.watchdog_deadline() {
             wake = wake.min(deadline);

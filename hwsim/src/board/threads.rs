@@ -153,6 +153,9 @@ pub(super) fn run_board(shared: Arc<Shared>, mut synthesizer: FrameSynthesizer) 
                 let clipped = synthesizer.run(&start.job);
                 state = shared.lock();
                 state.finish_frame(&start, clipped);
+                if pacing == Pacing::Fast {
+                    state.burst_completed(Instant::now());
+                }
                 shared.notify(&mut state);
             }
             continue;
@@ -162,7 +165,7 @@ pub(super) fn run_board(shared: Arc<Shared>, mut synthesizer: FrameSynthesizer) 
             state.comm_changed = true;
             shared.notify(&mut state);
         }
-        let wake = state.next_wakeup(now);
+        let wake = state.next_wakeup(now, pacing);
         state.trigger_changed = false;
         let timeout = wake.saturating_duration_since(now);
         state = shared.trigger.wait_timeout(state, timeout).unwrap_or_else(|p| p.into_inner()).0;
