@@ -14,7 +14,7 @@ if [ ! -x "$venv/bin/python" ] || ! cmp -s python/requirements.txt "$venv/.requi
 fi
 
 echo "== building rascened and hwsim (release; the two-process tests run them)"
-cargo build --release --locked -p rascened -p rascene-cli -p rascene-hwsim --bins
+cargo build --release --locked -p rascened -p rascene-cli -p rascene-hwsim -p rascene-dataset --bins
 
 echo "== Rust tests"
 RASCENE_BIN_DIR="$PWD/target/release" cargo test --workspace --locked

@@ -113,7 +113,7 @@ pub fn build_environment(dir: &Path, name: &str, options: &BuildOptions) -> Resu
         options.force,
         &options.config.outputs.scene,
         metadata,
-        |stamp, layout| truth::from_scene(&scene, stamp, layout),
+        |stamp, layout| truth::from_scene(&scene, stamp, layout).map(Some),
     )?;
     std::fs::remove_file(&recorded).map_err(|source| DatasetError::Io { path: recorded.clone(), source })?;
     let built = BuiltEnvironment {
@@ -168,7 +168,8 @@ pub fn record_environment(
 }
 
 /// Copies recording `input` into `output` (every message, channel, schema and metadata record)
-/// and adds the ground truth of each window's reference keyframe, from `truth_of`, on
+/// and adds the ground truth of each window's reference keyframe, from `truth_of` (`None`: that
+/// keyframe has none), on
 /// `<prefix>/ground_truth`, and a [`DATASET_METADATA_NAME`] record. Returns (windows, truths).
 pub fn add_ground_truth(
     input: &Path,
@@ -176,7 +177,10 @@ pub fn add_ground_truth(
     force: bool,
     fusion: &FusionConfig,
     metadata: BTreeMap<String, String>,
-    mut truth_of: impl FnMut(&rascene_proto::radio_frame::FrameStamp, &TruthLayout) -> Result<truth::Truth, DatasetError>,
+    mut truth_of: impl FnMut(
+        &rascene_proto::radio_frame::FrameStamp,
+        &TruthLayout,
+    ) -> Result<Option<truth::Truth>, DatasetError>,
 ) -> Result<(u64, u64), DatasetError> {
     let mut reader = RecordingReader::open(input, ReadMode::Strict)?;
     let file = create_output(output, force)?;
@@ -235,7 +239,7 @@ pub fn add_ground_truth(
             if !done.insert(stamp.sequence) {
                 continue;
             }
-            let truth = truth_of(stamp, layout)?;
+            let Some(truth) = truth_of(stamp, layout)? else { continue };
             let header = mcap::records::MessageHeader {
                 channel_id: channel,
                 sequence: truths as u32,

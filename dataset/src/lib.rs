@@ -3,6 +3,7 @@
 //! - [`build`]: each environment of a collection (`hwsim dataset`) recorded from the daemon on
 //!   its simulated board, with the ground truth of every keyframe window.
 //! - [`truth`]: the ground truth of a keyframe, from the simulated scene or from LiDAR points.
+//! - [`lidar`]: the truth of a real recording from a LiDAR recorded beside it.
 //! - [`evaluate`]: the fused scene against its truth with 1 to 5 frames and perturbed poses.
 //! - [`metrics`]: AbsRel, MAE, RMSE, the Chamfer distance.
 
@@ -10,6 +11,7 @@ use std::path::PathBuf;
 
 pub mod build;
 pub mod evaluate;
+pub mod lidar;
 pub mod metrics;
 pub mod truth;
 

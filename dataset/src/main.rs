@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use rascene_dataset::build::{build_environment, BuildOptions, Split};
 use rascene_dataset::evaluate::{evaluate_recording, EvaluateOptions, Report, TruthKind};
+use rascene_dataset::lidar::{add_lidar_truth, read_scans, Extrinsic, LidarTruthOptions};
 use rascene_dataset::DatasetError;
 use rascened::config::DaemonConfig;
 use tracing::info;
@@ -30,6 +31,41 @@ enum Command {
     /// The seed's metrics of the scene fused from each recorded window against its ground truth:
     /// per environment and averaged, with N = 1, 2, 3, 5 frames and with perturbed poses.
     Evaluate(EvaluateArgs),
+    /// Real data: write RECORDING (a `rascene record` with `window`) again as a dataset recording
+    /// whose ground truth comes from a LiDAR recorded beside the sensor (foxglove.PointCloud in
+    /// MCAP, on the same clock), the scan nearest each window's reference keyframe carried into
+    /// the sensor frame by the extrinsic.
+    LidarTruth(LidarTruthArgs),
+}
+
+#[derive(Args, Debug)]
+struct LidarTruthArgs {
+    /// The rascene recording (its keyframe windows).
+    recording: PathBuf,
+    /// The LiDAR's MCAP (foxglove.PointCloud messages).
+    #[arg(long, value_name = "FILE")]
+    lidar: PathBuf,
+    /// The point cloud topic, if the LiDAR's file has several.
+    #[arg(long)]
+    topic: Option<String>,
+    /// The LiDAR's pose in the sensor frame (x right, y boresight, z up): x,y,z,qx,qy,qz,qw in
+    /// m and a unit quaternion (LiDAR axes to sensor axes).
+    #[arg(long, allow_hyphen_values = true)]
+    extrinsic: String,
+    /// The largest |scan time - keyframe time| accepted, ms; keyframes farther from every scan
+    /// get no truth.
+    #[arg(long, default_value_t = 50.0)]
+    max_offset_ms: f64,
+    /// The dataset recording to write.
+    #[arg(short, long, value_name = "FILE")]
+    output: PathBuf,
+    /// Overwrite --output if it exists.
+    #[arg(long)]
+    force: bool,
+    /// The daemon's configuration whose `[outputs.scene]` rays the depth map follows; default:
+    /// the built-in one.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -86,6 +122,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Build(args) => build(args),
         Command::Evaluate(args) => evaluate(args),
+        Command::LidarTruth(args) => lidar_truth(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -178,5 +215,38 @@ fn evaluate(args: EvaluateArgs) -> Result<(), DatasetError> {
         let text = serde_json::to_string_pretty(&report).expect("the report serialises");
         std::fs::write(path, text).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
     }
+    Ok(())
+}
+
+fn lidar_truth(args: LidarTruthArgs) -> Result<(), DatasetError> {
+    let extrinsic = Extrinsic::parse(&args.extrinsic)?;
+    if !(0.0..=10_000.0).contains(&args.max_offset_ms) {
+        return Err(DatasetError::Invalid(format!("--max-offset-ms {}: accepted 0 to 10000 ms", args.max_offset_ms)));
+    }
+    let config = daemon_config(args.config.as_deref())?;
+    let scans = read_scans(&args.lidar, args.topic.as_deref())?;
+    let metadata = std::collections::BTreeMap::from([
+        ("truth_source".to_string(), "lidar".to_string()),
+        ("lidar".to_string(), args.lidar.display().to_string()),
+        ("extrinsic".to_string(), args.extrinsic.clone()),
+        ("built_by".to_string(), rascene_cli::recording::recorder_name()),
+    ]);
+    let options = LidarTruthOptions {
+        scans: &scans,
+        extrinsic,
+        max_offset_ns: (args.max_offset_ms * 1e6) as u64,
+        fusion: &config.outputs.scene,
+    };
+    let summary = add_lidar_truth(&args.recording, &args.output, args.force, &options, metadata)?;
+    println!(
+        "{}: {} windows, {} ground truths from {} scans ({} keyframes without a scan within {} ms; largest offset {:.1} ms)",
+        args.output.display(),
+        summary.windows,
+        summary.truths,
+        scans.len(),
+        summary.unmatched,
+        args.max_offset_ms,
+        summary.largest_offset_ns as f64 * 1e-6
+    );
     Ok(())
 }

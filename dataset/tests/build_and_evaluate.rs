@@ -1,15 +1,23 @@
 //! A dataset environment recorded from the daemon on its simulated board, its ground truth, and
 //! the evaluation: once against the scene's true geometry, and once against a truth that is the
-//! 5-frame fusion itself, which the evaluation must score as exact (and nothing else as exact).
+//! 5-frame fusion itself, which the evaluation must score as exact (and nothing else as exact);
+//! then from a LiDAR recorded beside the sensor, real data's path.
 
 use std::collections::BTreeMap;
 
-use nalgebra::Vector3;
+use foxglove::messages::packed_element_field::NumericType;
+use foxglove::messages::{PackedElementField, PointCloud, Timestamp};
+use foxglove::Encode;
+use nalgebra::{Isometry3, Translation3, Vector3};
 use rascene_dataset::build::{add_ground_truth, record_environment, BuildOptions};
-use rascene_dataset::evaluate::{evaluate_recording, read, EvaluateOptions};
+use rascene_dataset::evaluate::{evaluate_recording, read, DatasetRecording, EvaluateOptions};
+use rascene_dataset::lidar::{add_lidar_truth, read_scans, Extrinsic, LidarTruthOptions};
 use rascene_dataset::truth::{self, TruthLayout};
 use rascene_dsp::fusion::{FusionConfig, SceneFusion};
 use rascene_hwsim::dataset::DatasetSpec;
+use rascene_hwsim::ground_truth::{lidar_scan, FieldOfView, LidarModel};
+use rascene_hwsim::motion::Pose;
+use rascene_hwsim::scene::Scene;
 use rascene_proto::ground_truth::source;
 use rascened::config::DaemonConfig;
 
@@ -30,7 +38,7 @@ fn an_environment_is_recorded_with_its_truth_and_the_fusion_is_scored_against_it
     let with_truth = scratch.path().join("env-00.mcap");
     let (windows, truths) =
         add_ground_truth(&recorded, &with_truth, false, &fusion, BTreeMap::new(), |stamp, layout| {
-            truth::from_scene(&environment.scene, stamp, layout)
+            truth::from_scene(&environment.scene, stamp, layout).map(Some)
         })
         .unwrap();
     assert!(windows >= 5, "{windows} windows");
@@ -69,7 +77,7 @@ fn an_environment_is_recorded_with_its_truth_and_the_fusion_is_scored_against_it
         fused.fuse_window(window, payload);
         let scene = fused.scene();
         let occupancy: Vec<f32> = scene.occupied.iter().map(|&o| f32::from(o)).collect();
-        layout.truth(*stamp, source::SCENE_GEOMETRY, scene.depth_m, &occupancy, &[])
+        layout.truth(*stamp, source::SCENE_GEOMETRY, scene.depth_m, &occupancy, &[]).map(Some)
     })
     .unwrap();
     let scored = evaluate_recording(&self_truth, &EvaluateOptions::default()).unwrap();
@@ -86,4 +94,89 @@ fn an_environment_is_recorded_with_its_truth_and_the_fusion_is_scored_against_it
             assert!(s.chamfer_m > 0.0 && s.depth.mae_m > 0.0, "{}: {s:?}", condition.name);
         }
     }
+
+    // Real data's path, on a LiDAR synthesised beside the sensor: 5 cm right, 8 cm behind and
+    // 12 cm above it, turned 90 deg (its +y along the sensor's -x), each scan stamped 7 ms after
+    // the keyframe on the shared clock, recorded on its own as foxglove.PointCloud.
+    let extrinsic = Extrinsic::parse("0.05,-0.08,0.12,0,0,0.7071068,0.7071068").unwrap();
+    let lidar_path = scratch.path().join("lidar.mcap");
+    write_lidar_recording(&lidar_path, &environment.scene, &dataset, &extrinsic, 7_000_000);
+    let scans = read_scans(&lidar_path, None).unwrap();
+    assert_eq!(scans.len() as u64, truths);
+    let from_lidar = scratch.path().join("from-lidar.mcap");
+    let options = LidarTruthOptions { scans: &scans, extrinsic, max_offset_ns: 50_000_000, fusion: &fusion };
+    let summary = add_lidar_truth(&recorded, &from_lidar, false, &options, BTreeMap::new()).unwrap();
+    assert_eq!((summary.truths, summary.unmatched, summary.largest_offset_ns), (truths, 0, 7_000_000));
+    let lidar_dataset = read(&from_lidar).unwrap();
+    for (window, _) in &dataset.windows {
+        let exact = &dataset.truths[&window.stamp.sequence];
+        let lidar = &lidar_dataset.truths[&window.stamp.sequence];
+        assert_eq!(lidar.header.source, source::LIDAR);
+        assert_eq!(lidar.header.stamp, window.stamp, "a real truth carries the keyframe's own stamp and pose");
+        // Carried through the extrinsic, the LiDAR's ranges are the scene's, seen from the
+        // sensor: they differ only where the two viewpoints, 15 cm apart, see different
+        // surfaces, and on glass, which the LiDAR sees through.
+        let mut errors: Vec<f32> = exact
+            .header
+            .depth_map(&exact.payload)
+            .iter()
+            .zip(lidar.header.depth_map(&lidar.payload))
+            .filter(|(e, l)| e.is_finite() && l.is_finite())
+            .map(|(e, l)| (e - l).abs())
+            .collect();
+        assert!(errors.len() > 3000, "keyframe {}: {} rays in both", window.stamp.sequence, errors.len());
+        errors.sort_by(f32::total_cmp);
+        let median = errors[errors.len() / 2];
+        assert!(median < 0.03, "keyframe {}: median depth difference {median} m", window.stamp.sequence);
+    }
+    let on_lidar = evaluate_recording(&from_lidar, &EvaluateOptions::default()).unwrap();
+    assert_eq!(on_lidar.windows, evaluated.windows);
+}
+
+/// A LiDAR's recording of `scene` at each window's reference keyframe: an OS0-128 at the
+/// sensor's pose carried by `extrinsic`, its returns in its own frame, stamped `delay_ns` after
+/// the keyframe.
+fn write_lidar_recording(
+    path: &std::path::Path,
+    scene: &Scene,
+    dataset: &DatasetRecording,
+    extrinsic: &Extrinsic,
+    delay_ns: u64,
+) {
+    let schema = PointCloud::get_schema().unwrap();
+    let mut writer =
+        mcap::WriteOptions::new().create(std::io::BufWriter::new(std::fs::File::create(path).unwrap())).unwrap();
+    let schema_id = writer.add_schema(&schema.name, &schema.encoding, &schema.data).unwrap();
+    let channel =
+        writer.add_channel(schema_id, "/ouster/points", &PointCloud::get_message_encoding(), &BTreeMap::new()).unwrap();
+    let everywhere = FieldOfView { azimuth_deg: [-180.0, 180.0], elevation_deg: [-45.0, 45.0], resolution_deg: 1.0 };
+    for (n, (window, _)) in dataset.windows.iter().enumerate() {
+        let sensor = scene.sensor_pose_at(window.stamp.hw_timestamp_ns as f64 * 1e-9);
+        let world_from_sensor = Isometry3::from_parts(Translation3::from(sensor.position_m), sensor.orientation);
+        let world_from_lidar = world_from_sensor * extrinsic.sensor_from_lidar;
+        let lidar = Pose { position_m: world_from_lidar.translation.vector, orientation: world_from_lidar.rotation };
+        let points = lidar_scan(scene, &lidar, &LidarModel::os0_128(), &everywhere);
+        let data: Vec<u8> = points.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        let field =
+            |name: &str, offset| PackedElementField { name: name.into(), offset, r#type: NumericType::Float32 as i32 };
+        let time = window.stamp.sys_timestamp_ns + delay_ns;
+        let cloud = PointCloud {
+            timestamp: Some(Timestamp::new((time / 1_000_000_000) as u32, (time % 1_000_000_000) as u32)),
+            frame_id: "os_lidar".into(),
+            pose: None,
+            point_stride: 12,
+            fields: vec![field("x", 0), field("y", 4), field("z", 8)],
+            data: data.into(),
+        };
+        let mut bytes = Vec::new();
+        cloud.encode(&mut bytes).unwrap();
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: n as u32,
+            log_time: time,
+            publish_time: time,
+        };
+        writer.write_to_known_channel(&header, &bytes).unwrap();
+    }
+    writer.finish().unwrap();
 }

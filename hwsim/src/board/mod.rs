@@ -23,7 +23,8 @@
 //! Time: the board clock counts sample clocks and is reported in ns. It follows the wall clock,
 //! but while the trigger runs it never passes the next frame start before that frame has
 //! started, and in [`Pacing::Fast`] it jumps to the next frame start when the frame starts
-//! early. Frame starts are aligned to multiples of FRAME_PERIOD on the board clock, so frame
+//! early; there a frame starts without the software only a period after the last burst
+//! completed (the synthesis may take longer than a period). Frame starts are aligned to multiples of FRAME_PERIOD on the board clock, so frame
 //! timestamps are exact multiples of the period in both modes. The watchdog measures wall-clock
 //! time (it guards the liveness of the software, which lives in wall-clock time).
 //!
