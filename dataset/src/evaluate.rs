@@ -22,7 +22,7 @@ use rascene_proto::ground_truth::{source, GroundTruthHeader, SCHEMA_NAME};
 use rascene_proto::window::WindowHeader;
 use serde::Serialize;
 
-use crate::metrics::{chamfer_distance, ChamferSums, DepthBreakdown, DepthSummary};
+use crate::metrics::{chamfer_distance, Chamfer, ChamferSums, DepthBreakdown, DepthSummary};
 use crate::truth::{self, window_grid, Truth, TruthLayout};
 use crate::DatasetError;
 
@@ -330,17 +330,20 @@ pub struct ConditionSummary {
     pub depth: DepthSummary,
     pub chamfer_m: f64,
     pub chamfer_diagonal: f64,
+    /// CD's two halves (predicted to true: accuracy; true to predicted: completeness).
+    pub chamfer_parts: Chamfer,
     pub occupied_voxels_per_scene: f64,
 }
 
 impl EnvironmentResult {
     pub fn summary(&self, condition: usize) -> ConditionSummary {
         let sums = &self.conditions[condition];
-        let (chamfer_m, chamfer_diagonal) = sums.chamfer.means();
+        let (chamfer_m, chamfer_diagonal, chamfer_parts) = sums.chamfer.means();
         ConditionSummary {
             depth: sums.depth.all.summary(),
             chamfer_m,
             chamfer_diagonal,
+            chamfer_parts,
             occupied_voxels_per_scene: sums.occupied_voxels as f64 / self.windows.max(1) as f64,
         }
     }
@@ -385,6 +388,10 @@ impl Report {
                     },
                     chamfer_m: of(|s| s.chamfer_m),
                     chamfer_diagonal: of(|s| s.chamfer_diagonal),
+                    chamfer_parts: Chamfer {
+                        accuracy_m: of(|s| s.chamfer_parts.accuracy_m),
+                        completeness_m: of(|s| s.chamfer_parts.completeness_m),
+                    },
                     occupied_voxels_per_scene: of(|s| s.occupied_voxels_per_scene),
                 }
             })
@@ -414,10 +421,16 @@ impl Report {
                 TruthKind::Lidar => "LiDAR points",
             }
         );
-        out += "| condition | AbsRel | MAE (cm) | RMSE (cm) | coverage | CD (cm) | CD_diag | occupied voxels |\n";
-        out += "|---|---|---|---|---|---|---|---|\n";
+        out += "| condition | AbsRel | MAE (cm) | RMSE (cm) | coverage | CD (cm) | CD_diag | occupied voxels | CD accuracy / completeness (cm) |\n";
+        out += "|---|---|---|---|---|---|---|---|---|\n";
         for (condition, s) in self.conditions.iter().zip(&self.average) {
-            out += &format!("| {} | {} |\n", condition.name, row(s));
+            out += &format!(
+                "| {} | {} | {:.1} / {:.1} |\n",
+                condition.name,
+                row(s),
+                100.0 * s.chamfer_parts.accuracy_m,
+                100.0 * s.chamfer_parts.completeness_m
+            );
         }
         for (c, condition) in self.conditions.iter().enumerate() {
             if condition.perturbation.is_some() || !(condition.frames == 1 || c + 1 == self.first_perturbed()) {

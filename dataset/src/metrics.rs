@@ -141,14 +141,30 @@ fn bin(value: f64, (first, width, count): (f64, f64, usize)) -> Option<usize> {
     }
 }
 
-/// The symmetric Chamfer distance between two point sets, m: the mean over `a` of the distance
-/// to the nearest point of `b`, and the same from `b` to `a`, averaged. `None` if either is
-/// empty.
-pub fn chamfer_distance(a: &[[f64; 3]], b: &[[f64; 3]]) -> Option<f64> {
-    if a.is_empty() || b.is_empty() {
+/// The two halves of the symmetric Chamfer distance, m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Chamfer {
+    /// Mean distance from each predicted point to the nearest true one: what the prediction
+    /// adds that is not there (blur, ghosts).
+    pub accuracy_m: f64,
+    /// Mean distance from each true point to the nearest predicted one: what the prediction
+    /// misses.
+    pub completeness_m: f64,
+}
+
+impl Chamfer {
+    /// CD: the mean of the two.
+    pub fn distance_m(&self) -> f64 {
+        0.5 * (self.accuracy_m + self.completeness_m)
+    }
+}
+
+/// The Chamfer distance between `predicted` and `truth`; `None` if either is empty.
+pub fn chamfer_distance(predicted: &[[f64; 3]], truth: &[[f64; 3]]) -> Option<Chamfer> {
+    if predicted.is_empty() || truth.is_empty() {
         return None;
     }
-    Some(0.5 * (mean_nearest(a, b) + mean_nearest(b, a)))
+    Some(Chamfer { accuracy_m: mean_nearest(predicted, truth), completeness_m: mean_nearest(truth, predicted) })
 }
 
 fn mean_nearest(from: &[[f64; 3]], to: &[[f64; 3]]) -> f64 {
@@ -165,15 +181,19 @@ pub struct ChamferSums {
     pub empty: u64,
     pub distance_m: f64,
     pub relative: f64,
+    pub accuracy_m: f64,
+    pub completeness_m: f64,
 }
 
 impl ChamferSums {
-    pub fn add(&mut self, distance: Option<f64>, diagonal_m: f64) {
-        match distance {
-            Some(d) => {
+    pub fn add(&mut self, chamfer: Option<Chamfer>, diagonal_m: f64) {
+        match chamfer {
+            Some(c) => {
                 self.scenes += 1;
-                self.distance_m += d;
-                self.relative += d / diagonal_m;
+                self.distance_m += c.distance_m();
+                self.relative += c.distance_m() / diagonal_m;
+                self.accuracy_m += c.accuracy_m;
+                self.completeness_m += c.completeness_m;
             }
             None => self.empty += 1,
         }
@@ -184,16 +204,19 @@ impl ChamferSums {
         self.empty += other.empty;
         self.distance_m += other.distance_m;
         self.relative += other.relative;
+        self.accuracy_m += other.accuracy_m;
+        self.completeness_m += other.completeness_m;
     }
 
-    /// (CD in m, CD over the diagonal), NaN without a scene.
-    pub fn means(&self) -> (f64, f64) {
+    /// (CD m, CD over the diagonal, accuracy m, completeness m) means; NaN without a scene.
+    pub fn means(&self) -> (f64, f64, Chamfer) {
         let n = self.scenes as f64;
-        if self.scenes == 0 {
-            (f64::NAN, f64::NAN)
-        } else {
-            (self.distance_m / n, self.relative / n)
-        }
+        let mean = |s: f64| if self.scenes == 0 { f64::NAN } else { s / n };
+        (
+            mean(self.distance_m),
+            mean(self.relative),
+            Chamfer { accuracy_m: mean(self.accuracy_m), completeness_m: mean(self.completeness_m) },
+        )
     }
 }
 
@@ -232,12 +255,13 @@ mod tests {
     fn chamfer_distance_of_shifted_sets_is_the_shift() {
         let a: Vec<[f64; 3]> = (0..10).map(|i| [i as f64, 0.0, 0.0]).collect();
         let b: Vec<[f64; 3]> = a.iter().map(|p| [p[0], 0.3, 0.0]).collect();
-        assert!((chamfer_distance(&a, &b).unwrap() - 0.3).abs() < 1e-12);
-        // One far outlier in b moves b -> a, not a -> b.
+        assert!((chamfer_distance(&a, &b).unwrap().distance_m() - 0.3).abs() < 1e-12);
+        // One far outlier in the truth: a completeness error, not an accuracy one.
         let mut c = b.clone();
         c.push([0.0, 10.3, 0.0]);
         let d = chamfer_distance(&a, &c).unwrap();
-        assert!((d - 0.5 * (0.3 + (10.0 * 0.3 + 10.3) / 11.0)).abs() < 1e-9, "{d}");
+        assert!((d.accuracy_m - 0.3).abs() < 1e-12, "{d:?}");
+        assert!((d.completeness_m - (10.0 * 0.3 + 10.3) / 11.0).abs() < 1e-9, "{d:?}");
         assert_eq!(chamfer_distance(&a, &[]), None);
     }
 }
