@@ -32,9 +32,9 @@ enum Command {
     /// per environment and averaged, with N = 1, 2, 3, 5 frames and with perturbed poses.
     Evaluate(EvaluateArgs),
     /// Real data: write RECORDING (a `rascene record` with `window`) again as a dataset recording
-    /// whose ground truth comes from a LiDAR recorded beside the sensor (foxglove.PointCloud in
-    /// MCAP, on the same clock), the scan nearest each window's reference keyframe carried into
-    /// the sensor frame by the extrinsic.
+    /// whose ground truth comes from a LiDAR recorded beside the sensor (an MCAP of
+    /// foxglove.PointCloud or ROS 2 sensor_msgs/msg/PointCloud2, on the same clock), the scan
+    /// nearest each window's reference keyframe carried into the sensor frame by the extrinsic.
     LidarTruth(LidarTruthArgs),
 }
 
@@ -42,7 +42,7 @@ enum Command {
 struct LidarTruthArgs {
     /// The rascene recording (its keyframe windows).
     recording: PathBuf,
-    /// The LiDAR's MCAP (foxglove.PointCloud messages).
+    /// The LiDAR's MCAP (foxglove.PointCloud or sensor_msgs/msg/PointCloud2 messages).
     #[arg(long, value_name = "FILE")]
     lidar: PathBuf,
     /// The point cloud topic, if the LiDAR's file has several.

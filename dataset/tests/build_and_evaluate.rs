@@ -11,7 +11,10 @@ use foxglove::Encode;
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rascene_dataset::build::{add_ground_truth, record_environment, BuildOptions};
 use rascene_dataset::evaluate::{evaluate_recording, read, DatasetRecording, EvaluateOptions};
-use rascene_dataset::lidar::{add_lidar_truth, read_scans, Extrinsic, LidarTruthOptions};
+use rascene_dataset::lidar::{
+    add_lidar_truth, read_scans, Extrinsic, LidarTruthOptions, PointCloud2, RosHeader, RosPointField, RosTime,
+    POINT_CLOUD2_SCHEMA,
+};
 use rascene_dataset::truth::{self, TruthLayout};
 use rascene_dsp::fusion::{FusionConfig, SceneFusion};
 use rascene_hwsim::dataset::DatasetSpec;
@@ -100,9 +103,13 @@ fn an_environment_is_recorded_with_its_truth_and_the_fusion_is_scored_against_it
     // the keyframe on the shared clock, recorded on its own as foxglove.PointCloud.
     let extrinsic = Extrinsic::parse("0.05,-0.08,0.12,0,0,0.7071068,0.7071068").unwrap();
     let lidar_path = scratch.path().join("lidar.mcap");
-    write_lidar_recording(&lidar_path, &environment.scene, &dataset, &extrinsic, 7_000_000);
+    write_lidar_recording(&lidar_path, &environment.scene, &dataset, &extrinsic, 7_000_000, Format::Foxglove);
     let scans = read_scans(&lidar_path, None).unwrap();
     assert_eq!(scans.len() as u64, truths);
+    // The same scans as ROS 2 records them (sensor_msgs/msg/PointCloud2 in CDR) read alike.
+    let ros_path = scratch.path().join("lidar-ros.mcap");
+    write_lidar_recording(&ros_path, &environment.scene, &dataset, &extrinsic, 7_000_000, Format::Ros2);
+    assert_eq!(read_scans(&ros_path, Some("/ouster/points")).unwrap(), scans);
     let from_lidar = scratch.path().join("from-lidar.mcap");
     let options = LidarTruthOptions { scans: &scans, extrinsic, max_offset_ns: 50_000_000, fusion: &fusion };
     let summary = add_lidar_truth(&recorded, &from_lidar, false, &options, BTreeMap::new()).unwrap();
@@ -133,22 +140,39 @@ fn an_environment_is_recorded_with_its_truth_and_the_fusion_is_scored_against_it
     assert_eq!(on_lidar.windows, evaluated.windows);
 }
 
+#[derive(Clone, Copy, PartialEq)]
+enum Format {
+    Foxglove,
+    Ros2,
+}
+
 /// A LiDAR's recording of `scene` at each window's reference keyframe: an OS0-128 at the
 /// sensor's pose carried by `extrinsic`, its returns in its own frame, stamped `delay_ns` after
-/// the keyframe.
+/// the keyframe, as foxglove.PointCloud or as ROS 2 records sensor_msgs/msg/PointCloud2.
 fn write_lidar_recording(
     path: &std::path::Path,
     scene: &Scene,
     dataset: &DatasetRecording,
     extrinsic: &Extrinsic,
     delay_ns: u64,
+    format: Format,
 ) {
-    let schema = PointCloud::get_schema().unwrap();
     let mut writer =
         mcap::WriteOptions::new().create(std::io::BufWriter::new(std::fs::File::create(path).unwrap())).unwrap();
-    let schema_id = writer.add_schema(&schema.name, &schema.encoding, &schema.data).unwrap();
-    let channel =
-        writer.add_channel(schema_id, "/ouster/points", &PointCloud::get_message_encoding(), &BTreeMap::new()).unwrap();
+    let channel = match format {
+        Format::Foxglove => {
+            let schema = PointCloud::get_schema().unwrap();
+            let schema_id = writer.add_schema(&schema.name, &schema.encoding, &schema.data).unwrap();
+            writer.add_channel(schema_id, "/ouster/points", &PointCloud::get_message_encoding(), &BTreeMap::new())
+        }
+        Format::Ros2 => {
+            let definition = "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\n\
+                              bool is_bigendian\nuint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense\n";
+            let schema_id = writer.add_schema(POINT_CLOUD2_SCHEMA, "ros2msg", definition.as_bytes()).unwrap();
+            writer.add_channel(schema_id, "/ouster/points", "cdr", &BTreeMap::new())
+        }
+    }
+    .unwrap();
     let everywhere = FieldOfView { azimuth_deg: [-180.0, 180.0], elevation_deg: [-45.0, 45.0], resolution_deg: 1.0 };
     for (n, (window, _)) in dataset.windows.iter().enumerate() {
         let sensor = scene.sensor_pose_at(window.stamp.hw_timestamp_ns as f64 * 1e-9);
@@ -157,19 +181,51 @@ fn write_lidar_recording(
         let lidar = Pose { position_m: world_from_lidar.translation.vector, orientation: world_from_lidar.rotation };
         let points = lidar_scan(scene, &lidar, &LidarModel::os0_128(), &everywhere);
         let data: Vec<u8> = points.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-        let field =
-            |name: &str, offset| PackedElementField { name: name.into(), offset, r#type: NumericType::Float32 as i32 };
         let time = window.stamp.sys_timestamp_ns + delay_ns;
-        let cloud = PointCloud {
-            timestamp: Some(Timestamp::new((time / 1_000_000_000) as u32, (time % 1_000_000_000) as u32)),
-            frame_id: "os_lidar".into(),
-            pose: None,
-            point_stride: 12,
-            fields: vec![field("x", 0), field("y", 4), field("z", 8)],
-            data: data.into(),
+        let (sec, nsec) = ((time / 1_000_000_000) as u32, (time % 1_000_000_000) as u32);
+        let bytes = match format {
+            Format::Foxglove => {
+                let field = |name: &str, offset| PackedElementField {
+                    name: name.into(),
+                    offset,
+                    r#type: NumericType::Float32 as i32,
+                };
+                let cloud = PointCloud {
+                    timestamp: Some(Timestamp::new(sec, nsec)),
+                    frame_id: "os_lidar".into(),
+                    pose: None,
+                    point_stride: 12,
+                    fields: vec![field("x", 0), field("y", 4), field("z", 8)],
+                    data: data.into(),
+                };
+                let mut bytes = Vec::new();
+                cloud.encode(&mut bytes).unwrap();
+                bytes
+            }
+            Format::Ros2 => {
+                let field = |name: &str, offset| RosPointField {
+                    name: name.into(),
+                    offset,
+                    datatype: RosPointField::FLOAT32,
+                    count: 1,
+                };
+                let cloud = PointCloud2 {
+                    header: RosHeader {
+                        stamp: RosTime { sec: sec as i32, nanosec: nsec },
+                        frame_id: "os_lidar".into(),
+                    },
+                    height: 1,
+                    width: points.len() as u32,
+                    fields: vec![field("x", 0), field("y", 4), field("z", 8)],
+                    is_bigendian: false,
+                    point_step: 12,
+                    row_step: 12 * points.len() as u32,
+                    data,
+                    is_dense: true,
+                };
+                cdr::serialize::<_, _, cdr::CdrLe>(&cloud, cdr::Infinite).unwrap()
+            }
         };
-        let mut bytes = Vec::new();
-        cloud.encode(&mut bytes).unwrap();
         let header = mcap::records::MessageHeader {
             channel_id: channel,
             sequence: n as u32,

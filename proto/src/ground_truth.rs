@@ -34,9 +34,9 @@ pub mod source {
 crate::described_struct! {
     #[type_name("rascene::GroundTruthHeader")]
     /// The header of every ground-truth message. 168 bytes, alignment 8, field order fixed.
-    /// Bytes 8..96 are the keyframe's radio frame fields, at the radio frame header's offsets,
-    /// except that the pose is the true one (the simulator's, or the LiDAR's through the
-    /// extrinsic), which the frame's may only estimate.
+    /// Bytes 8..96 are the keyframe's radio frame fields, at the radio frame header's offsets;
+    /// with [`source::SCENE_GEOMETRY`] the pose is the true one (the simulator's), which the
+    /// frame's may only estimate; with [`source::LIDAR`] it is the keyframe's own.
     #[repr(C)]
     #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
     pub struct GroundTruthHeader {
@@ -45,7 +45,7 @@ crate::described_struct! {
         /// [`VERSION`].
         pub version: u32,
         /// The keyframe's stamp (its `sequence` joins the truth to the window whose reference it
-        /// is) with the true sensor pose in the world.
+        /// is) with the sensor pose in the world (see above).
         pub stamp: FrameStamp,
         /// The voxel grid: [n_x, n_y, n_z]; voxel index (ix * n_y + iy) * n_z + iz.
         pub dims: [u32; 3],
