@@ -107,15 +107,17 @@ pub fn build_environment(dir: &Path, name: &str, options: &BuildOptions) -> Resu
         ("truth_source".to_string(), "scene_geometry".to_string()),
         ("built_by".to_string(), recorder_name()),
     ]);
-    let (windows, truths) = add_ground_truth(
+    let added = add_ground_truth(
         &recorded,
         &output,
         options.force,
         &options.config.outputs.scene,
         metadata,
         |stamp, layout| truth::from_scene(&scene, stamp, layout).map(Some),
-    )?;
+    );
+    // The intermediate recording goes whether or not the truth could be added.
     std::fs::remove_file(&recorded).map_err(|source| DatasetError::Io { path: recorded.clone(), source })?;
+    let (windows, truths) = added?;
     let built = BuiltEnvironment {
         name: name.to_string(),
         output,
@@ -218,6 +220,14 @@ pub fn add_ground_truth(
     })?;
     if let Some(e) = failure {
         return Err(e);
+    }
+    if references.is_empty() {
+        drop(writer);
+        let _ = std::fs::remove_file(output);
+        return Err(DatasetError::Invalid(format!(
+            "{}: no keyframe windows to give a ground truth (record `window`: rascene record --topics window,scene)",
+            input.display()
+        )));
     }
     for record in reader.metadata() {
         writer.write_metadata(record).map_err(mcap_error)?;

@@ -484,7 +484,13 @@ fn row(s: &ConditionSummary) -> String {
 }
 
 fn brief(s: &DepthSummary) -> String {
-    format!("{:5.1} %  {:5.1} cm  {:3.0} % of {} rays", 100.0 * s.abs_rel, 100.0 * s.mae_m, 100.0 * s.coverage, s.rays)
+    format!(
+        "{:5.1} %  {:5.1} cm  coverage {:3.0} %  ({} rays scored)",
+        100.0 * s.abs_rel,
+        100.0 * s.mae_m,
+        100.0 * s.coverage,
+        s.rays
+    )
 }
 
 #[cfg(test)]

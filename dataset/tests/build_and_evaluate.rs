@@ -138,6 +138,13 @@ fn an_environment_is_recorded_with_its_truth_and_the_fusion_is_scored_against_it
     }
     let on_lidar = evaluate_recording(&from_lidar, &EvaluateOptions::default()).unwrap();
     assert_eq!(on_lidar.windows, evaluated.windows);
+
+    // A recording without windows (the LiDAR's own) has nothing to give a truth: refused, and
+    // nothing is left behind.
+    let nothing = scratch.path().join("nothing.mcap");
+    let e = add_lidar_truth(&lidar_path, &nothing, false, &options, BTreeMap::new()).unwrap_err().to_string();
+    assert!(e.contains("no keyframe windows") && e.contains("--topics window"), "{e}");
+    assert!(!nothing.exists());
 }
 
 #[derive(Clone, Copy, PartialEq)]
