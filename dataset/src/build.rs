@@ -67,7 +67,7 @@ pub struct BuildOptions {
     /// The daemon's configuration (its `[sim] pacing` and `publish.service_prefix` are this
     /// tool's).
     pub config: DaemonConfig,
-    /// Radio frames to record per environment; default: its trajectory's length and one.
+    /// Radio frames to record per environment; default: its trajectory's length and two.
     pub frames: Option<u64>,
     pub force: bool,
 }
@@ -152,9 +152,10 @@ pub fn record_environment(
     config.sim.pacing = SimPacing::Fast;
     config.publish.service_prefix = format!("rascene-dataset-{}-{name}", std::process::id());
     let trajectory_s = scene.trajectory.as_ref().and_then(|t| t.waypoints.last()).map_or(0.0, |w| w.time_s);
-    // Through the trajectory's end: its last instant is a keyframe when the length is a
-    // multiple of the keyframe period.
-    let frames = options.frames.unwrap_or_else(|| (trajectory_s * config.numerology.frame_rate_hz).round() as u64 + 1);
+    // Through the trajectory's end (its last instant is a keyframe when the length is a multiple
+    // of the keyframe period) and a frame more, in which that keyframe's scene, fused on a
+    // thread of its own, is published.
+    let frames = options.frames.unwrap_or_else(|| (trajectory_s * config.numerology.frame_rate_hz).round() as u64 + 2);
     let (setup, _board) = open_sim_board(&config, scene.clone())?;
     let daemon = Daemon::start(&config, setup, RunLimits::default())?;
     let record_options = RecordOptions {

@@ -15,10 +15,12 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rascene_cli::recording::NativeKind;
 use rascene_cli::recording::Recording;
 use rascene_dsp::fusion::{FusionConfig, FusionFrame, SceneFusion};
 use rascene_dsp::keyframe_window::isometry;
 use rascene_proto::ground_truth::{source, GroundTruthHeader, SCHEMA_NAME};
+use rascene_proto::scene::{section as scene_section, SceneHeader};
 use rascene_proto::window::WindowHeader;
 use serde::Serialize;
 
@@ -81,10 +83,25 @@ impl Condition {
     }
 }
 
+/// What is scored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Predictions {
+    /// Each window fused again here under each condition.
+    Fused,
+    /// The recording's own `scene` messages, joined to the truth by the reference keyframe: the
+    /// daemon's live fusion, or a network's output written in the scene's layout
+    /// (`proto/MESSAGES.md`: the OCCUPIED section and the depth map are what is scored).
+    Recorded,
+}
+
 #[derive(Debug, Clone)]
 pub struct EvaluateOptions {
     pub fusion: FusionConfig,
     pub truth: TruthKind,
+    pub predictions: Predictions,
+    /// With [`Predictions::Recorded`], one condition (its `frames`: the windows taken, the full
+    /// ones of that many keyframes).
     pub conditions: Vec<Condition>,
 }
 
@@ -93,7 +110,20 @@ impl Default for EvaluateOptions {
         EvaluateOptions {
             fusion: FusionConfig::default(),
             truth: TruthKind::Recorded,
+            predictions: Predictions::Fused,
             conditions: Condition::seed_ablations(),
+        }
+    }
+}
+
+impl EvaluateOptions {
+    /// Scores the recorded scenes of the full windows of `frames` keyframes.
+    pub fn recorded_scenes(truth: TruthKind, frames: usize) -> EvaluateOptions {
+        EvaluateOptions {
+            truth,
+            predictions: Predictions::Recorded,
+            conditions: vec![Condition { name: "recorded scenes".into(), frames, perturbation: None }],
+            ..EvaluateOptions::default()
         }
     }
 }
@@ -130,6 +160,8 @@ pub struct DatasetRecording {
     pub windows: Vec<(WindowHeader, Vec<f32>)>,
     /// By the keyframe's sequence.
     pub truths: BTreeMap<u64, Truth>,
+    /// The recorded scenes, by their reference keyframe's sequence.
+    pub scenes: BTreeMap<u64, (SceneHeader, Vec<f32>)>,
 }
 
 /// Reads the windows and the ground truth of a recording.
@@ -150,16 +182,34 @@ pub fn read(path: &Path) -> Result<DatasetRecording, DatasetError> {
                     return Ok(ControlFlow::Break(()));
                 }
             }
-        } else if schema.name == "rascene.Window" {
-            let size = std::mem::size_of::<WindowHeader>();
-            if data.len() < size {
-                error = Some(DatasetError::Invalid(format!("{}: a window of {} bytes", path.display(), data.len())));
-                return Ok(ControlFlow::Break(()));
+        } else if schema.name == NativeKind::Window.schema_name() {
+            match split_message::<WindowHeader>(data, path, "window") {
+                Ok((header, payload)) => joined.windows.push((header, payload)),
+                Err(e) => {
+                    error = Some(e);
+                    return Ok(ControlFlow::Break(()));
+                }
             }
-            let header: WindowHeader = bytemuck::pod_read_unaligned(&data[..size]);
-            let payload: Vec<f32> =
-                data[size..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-            joined.windows.push((header, payload));
+        } else if schema.name == NativeKind::Scene.schema_name() {
+            match split_message::<SceneHeader>(data, path, "scene") {
+                Ok((header, payload)) if payload.len() == header.payload_len() => {
+                    joined.scenes.insert(header.stamp.sequence, (header, payload));
+                }
+                Ok((header, payload)) => {
+                    error = Some(DatasetError::Invalid(format!(
+                        "{}: scene {}: {} values where its header describes {}",
+                        path.display(),
+                        header.stamp.sequence,
+                        payload.len(),
+                        header.payload_len()
+                    )));
+                    return Ok(ControlFlow::Break(()));
+                }
+                Err(e) => {
+                    error = Some(e);
+                    return Ok(ControlFlow::Break(()));
+                }
+            }
         }
         Ok(ControlFlow::Continue(()))
     })?;
@@ -167,6 +217,17 @@ pub fn read(path: &Path) -> Result<DatasetRecording, DatasetError> {
         Some(e) => Err(e),
         None => Ok(joined),
     }
+}
+
+/// A native message's header and its `f32` payload.
+fn split_message<H: bytemuck::Pod>(data: &[u8], path: &Path, what: &str) -> Result<(H, Vec<f32>), DatasetError> {
+    let size = std::mem::size_of::<H>();
+    if data.len() < size {
+        return Err(DatasetError::Invalid(format!("{}: a {what} of {} bytes", path.display(), data.len())));
+    }
+    let header: H = bytemuck::pod_read_unaligned(&data[..size]);
+    let payload = data[size..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    Ok((header, payload))
 }
 
 /// Evaluates one dataset recording (windows and ground truth).
@@ -234,6 +295,38 @@ pub fn evaluate_recording(path: &Path, options: &EvaluateOptions) -> Result<Envi
             }
         };
         let truth_points = truth_surface(&truth, options.truth);
+        let against = Against {
+            depth: truth.header.depth_map(&truth.payload),
+            surface: &truth_points,
+            n_azimuth,
+            ray_deg: |a: usize, e: usize| (a0 + a as f64 * da, e0 + e as f64 * de),
+            diagonal_m: result.diagonal_m,
+        };
+        if options.predictions == Predictions::Recorded {
+            let Some((scene, scene_payload)) = joined.scenes.get(&window.stamp.sequence) else {
+                skip("no recorded scene of the window");
+                continue;
+            };
+            let scene_rays = [scene.depth_dims[0] as usize, scene.depth_dims[1] as usize];
+            if scene.dims != layout.dims || scene_rays != layout.ray_dims() {
+                skip("a recorded scene of another grid or rays than the truth's");
+                continue;
+            }
+            result.windows += 1;
+            let grid = scene.grid();
+            let occupied = scene.voxel_section(scene_payload, scene_section::OCCUPIED);
+            let predicted: Vec<[f64; 3]> = (0..voxels)
+                .filter(|&v| occupied[v] == 1.0)
+                .map(|v| {
+                    let (ix, iy, iz) = grid.voxel(v);
+                    grid.centre_m(ix, iy, iz).map(f64::from)
+                })
+                .collect();
+            let depth = scene.depth_map(scene_payload);
+            let sums = &mut result.conditions[0];
+            against.score(sums, depth, &predicted);
+            continue;
+        }
         result.windows += 1;
         for (condition, sums) in options.conditions.iter().zip(&mut result.conditions) {
             let mut rng = ChaCha8Rng::seed_from_u64(window.stamp.sequence);
@@ -254,9 +347,6 @@ pub fn evaluate_recording(path: &Path, options: &EvaluateOptions) -> Result<Envi
                 .collect();
             fusion.fuse(&frames);
             let scene = fusion.scene();
-            sums.depth.add_map(scene.depth_m, truth.header.depth_map(&truth.payload), n_azimuth, |a, e| {
-                (a0 + a as f64 * da, e0 + e as f64 * de)
-            });
             let predicted: Vec<[f64; 3]> = (0..voxels)
                 .filter(|&v| scene.occupied[v] != 0)
                 .map(|v| {
@@ -264,11 +354,30 @@ pub fn evaluate_recording(path: &Path, options: &EvaluateOptions) -> Result<Envi
                     [c.x, c.y, c.z]
                 })
                 .collect();
-            sums.occupied_voxels += predicted.len() as u64;
-            sums.chamfer.add(chamfer_distance(&predicted, &truth_points), result.diagonal_m);
+            against.score(sums, scene.depth_m, &predicted);
         }
     }
     Ok(result)
+}
+
+/// One window's truth, as the scores need it.
+struct Against<'a, F> {
+    /// The truth's depth map and true surface (points).
+    depth: &'a [f32],
+    surface: &'a [[f64; 3]],
+    n_azimuth: usize,
+    /// Direction (azimuth, elevation) of ray (a, e), deg.
+    ray_deg: F,
+    diagonal_m: f64,
+}
+
+impl<F: Fn(usize, usize) -> (f64, f64) + Copy> Against<'_, F> {
+    /// Adds a predicted depth map and occupied voxels' centres, scored against the truth.
+    fn score(&self, sums: &mut ConditionSums, depth: &[f32], occupied: &[[f64; 3]]) {
+        sums.depth.add_map(depth, self.depth, self.n_azimuth, self.ray_deg);
+        sums.occupied_voxels += occupied.len() as u64;
+        sums.chamfer.add(chamfer_distance(occupied, self.surface), self.diagonal_m);
+    }
 }
 
 /// The true surface the Chamfer distance compares with: the occupied voxels' centres, or the

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use rascene_dataset::build::{build_environment, BuildOptions, Split};
-use rascene_dataset::evaluate::{evaluate_recording, EvaluateOptions, Report, TruthKind};
+use rascene_dataset::evaluate::{evaluate_recording, EvaluateOptions, Predictions, Report, TruthKind};
 use rascene_dataset::lidar::{add_lidar_truth, read_scans, Extrinsic, LidarTruthOptions};
 use rascene_dataset::DatasetError;
 use rascened::config::DaemonConfig;
@@ -79,7 +79,7 @@ struct BuildArgs {
     /// The daemon's configuration (TOML, as rascened's); default: the built-in one.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Radio frames per environment; default: its trajectory's length at the frame rate, and one.
+    /// Radio frames per environment; default: its trajectory's length at the frame rate, and two.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     frames: Option<u64>,
     /// Write env-NN.mcap again where it exists.
@@ -98,6 +98,11 @@ struct EvaluateArgs {
     /// What the metrics compare with.
     #[arg(long, value_enum, default_value_t = TruthKind::Recorded)]
     truth: TruthKind,
+    /// What is scored: every window fused again here (1, 2, 3, 5 frames and the perturbations),
+    /// or the recording's own scenes (the daemon's live fusion, or a network's output written
+    /// in the scene's layout) of the full windows.
+    #[arg(long, value_enum, default_value_t = Predictions::Fused)]
+    predictions: Predictions,
     /// The daemon's configuration whose `[outputs.scene]` fuses the windows; default: the
     /// built-in one.
     #[arg(long, value_name = "FILE")]
@@ -201,8 +206,11 @@ fn evaluate(args: EvaluateArgs) -> Result<(), DatasetError> {
         }
     }
     let config = daemon_config(args.config.as_deref())?;
-    let options =
-        EvaluateOptions { fusion: config.outputs.scene.clone(), truth: args.truth, ..EvaluateOptions::default() };
+    let options = match args.predictions {
+        Predictions::Fused => EvaluateOptions::default(),
+        Predictions::Recorded => EvaluateOptions::recorded_scenes(args.truth, config.outputs.window.frames),
+    };
+    let options = EvaluateOptions { fusion: config.outputs.scene.clone(), truth: args.truth, ..options };
     let mut environments = Vec::new();
     for path in &recordings {
         let result = evaluate_recording(path, &options)?;

@@ -135,12 +135,16 @@ pub fn window_grid(window: &WindowHeader) -> Result<VoxelGridConfig, DatasetErro
             "the recording's windows hold radio frames; the scene fuses voxel grids ([outputs.window] content)".into(),
         ));
     }
-    let step = window.axis_step[0] as f64;
+    // The header's axes are f32; the daemon's grid is the configuration's decimals in f64. Read
+    // back as the decimals they print as, they are that grid bit for bit, and a fusion here
+    // reproduces the daemon's (the last voxel's edge and the rays' marching depend on it).
+    let decimal = |x: f64| -> f64 { (x as f32).to_string().parse().expect("a float prints as a float") };
+    let step = decimal(window.axis_step[0] as f64);
     Ok(VoxelGridConfig {
         enabled: true,
         dims: window.dims,
         voxel_m: step,
-        origin_m: window.axis_start.map(|s| s as f64 - step / 2.0),
+        origin_m: window.axis_start.map(|s| decimal(decimal(s as f64) - step / 2.0)),
     })
 }
 

@@ -10,7 +10,7 @@ use foxglove::messages::{PackedElementField, PointCloud, Timestamp};
 use foxglove::Encode;
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rascene_dataset::build::{add_ground_truth, record_environment, BuildOptions};
-use rascene_dataset::evaluate::{evaluate_recording, read, DatasetRecording, EvaluateOptions};
+use rascene_dataset::evaluate::{evaluate_recording, read, DatasetRecording, EvaluateOptions, TruthKind};
 use rascene_dataset::lidar::{
     add_lidar_truth, read_scans, Extrinsic, LidarTruthOptions, PointCloud2, RosHeader, RosPointField, RosTime,
     POINT_CLOUD2_SCHEMA,
@@ -34,7 +34,7 @@ fn an_environment_is_recorded_with_its_truth_and_the_fusion_is_scored_against_it
     let options = BuildOptions { config: DaemonConfig::default(), frames: None, force: false };
     let recorded = scratch.path().join("recorded.mcap");
     let summary = record_environment(&environment.scene, "env-00", &recorded, &options).unwrap();
-    assert_eq!(summary.frames, 101, "the trajectory's 10 s at 10 frames/s, both ends");
+    assert_eq!(summary.frames, 102, "the trajectory's 10 s at 10 frames/s, both ends, and one more");
 
     // Against the simulated scene's geometry.
     let fusion = FusionConfig::default();
@@ -68,6 +68,27 @@ fn an_environment_is_recorded_with_its_truth_and_the_fusion_is_scored_against_it
     assert!(five.depth.coverage > 0.8, "{five:?}");
     assert!(five.depth.mae_m < 1.2 && five.depth.abs_rel < 0.4, "{five:?}");
     assert!(five.chamfer_m < 0.8, "{five:?}");
+
+    // The scenes the daemon fused live score as this evaluation's own 5-frame fusion: the same
+    // library, the same windows. (Over the windows whose scene was recorded: the last one may
+    // be published after the recording's last frame.)
+    let recorded_dataset = read(&recorded).unwrap();
+    let with_scenes = scratch.path().join("with-scenes.mcap");
+    add_ground_truth(&recorded, &with_scenes, false, &fusion, BTreeMap::new(), |stamp, layout| match recorded_dataset
+        .scenes
+        .contains_key(&stamp.sequence)
+    {
+        true => truth::from_scene(&environment.scene, stamp, layout).map(Some),
+        false => Ok(None),
+    })
+    .unwrap();
+    let fused_again = evaluate_recording(&with_scenes, &EvaluateOptions::default()).unwrap();
+    let live = evaluate_recording(&with_scenes, &EvaluateOptions::recorded_scenes(TruthKind::Recorded, 5)).unwrap();
+    assert!(live.windows >= 1 && live.windows == fused_again.windows, "{:?}", live.skipped);
+    let (ours, theirs) = (fused_again.summary(3), live.summary(0));
+    assert_eq!(ours.depth, theirs.depth, "the depth maps agree ray for ray");
+    assert_eq!(ours.occupied_voxels_per_scene, theirs.occupied_voxels_per_scene);
+    assert!((ours.chamfer_m - theirs.chamfer_m).abs() < 1e-5, "{ours:?}\n{theirs:?}");
 
     // Against the 5-frame fusion itself: exact at 5 frames on true poses, and only there.
     let self_truth = scratch.path().join("self.mcap");
