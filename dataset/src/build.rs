@@ -30,7 +30,7 @@ use serde::Deserialize;
 use tracing::info;
 
 use crate::truth::{self, TruthLayout};
-use crate::DatasetError;
+use crate::{native_header, DatasetError};
 
 /// The metadata record of a dataset recording.
 pub const DATASET_METADATA_NAME: &str = "rascene.dataset";
@@ -203,9 +203,7 @@ pub fn add_ground_truth(
             return Ok(ControlFlow::Break(()));
         }
         if message.channel.schema.as_ref().is_some_and(|s| s.name == NativeKind::Window.schema_name()) {
-            let size = std::mem::size_of::<WindowHeader>();
-            if message.data.len() >= size {
-                let window: WindowHeader = bytemuck::pod_read_unaligned(&message.data[..size]);
+            if let Some(window) = native_header::<WindowHeader>(&message.data) {
                 match TruthLayout::of_window(&window, fusion) {
                     Ok(layout) => {
                         references.push((window.stamp, layout, message.log_time, message.channel.topic.clone()))

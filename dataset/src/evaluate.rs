@@ -26,7 +26,7 @@ use serde::Serialize;
 
 use crate::metrics::{chamfer_distance, Chamfer, ChamferSums, DepthBreakdown, DepthSummary};
 use crate::truth::{self, window_grid, Truth, TruthLayout};
-use crate::DatasetError;
+use crate::{f32_values, native_header, DatasetError};
 
 /// Which truth the metrics are against.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -221,13 +221,9 @@ pub fn read(path: &Path) -> Result<DatasetRecording, DatasetError> {
 
 /// A native message's header and its `f32` payload.
 fn split_message<H: bytemuck::Pod>(data: &[u8], path: &Path, what: &str) -> Result<(H, Vec<f32>), DatasetError> {
-    let size = std::mem::size_of::<H>();
-    if data.len() < size {
-        return Err(DatasetError::Invalid(format!("{}: a {what} of {} bytes", path.display(), data.len())));
-    }
-    let header: H = bytemuck::pod_read_unaligned(&data[..size]);
-    let payload = data[size..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-    Ok((header, payload))
+    let header = native_header::<H>(data)
+        .ok_or_else(|| DatasetError::Invalid(format!("{}: a {what} of {} bytes", path.display(), data.len())))?;
+    Ok((header, f32_values(&data[std::mem::size_of::<H>()..])))
 }
 
 /// Evaluates one dataset recording (windows and ground truth).

@@ -15,6 +15,18 @@ pub mod lidar;
 pub mod metrics;
 pub mod truth;
 
+/// The `#[repr(C)]` header at the start of a native message (`proto/RECORDING.md`), if the
+/// message is long enough to hold one.
+pub(crate) fn native_header<H: bytemuck::Pod>(data: &[u8]) -> Option<H> {
+    let size = std::mem::size_of::<H>();
+    (data.len() >= size).then(|| bytemuck::pod_read_unaligned(&data[..size]))
+}
+
+/// The little-endian `f32` values of a native message's payload.
+pub(crate) fn f32_values(payload: &[u8]) -> Vec<f32> {
+    payload.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     #[error("{0}")]

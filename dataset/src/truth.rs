@@ -11,7 +11,7 @@ use rascene_proto::radio_frame::{FrameStamp, FLAG_POSE_VALID};
 use rascene_proto::voxel_grid::VoxelGridHeader;
 use rascene_proto::window::WindowHeader;
 
-use crate::DatasetError;
+use crate::{f32_values, native_header, DatasetError};
 
 /// Where the truth is laid out: the fused scene's voxel grid and depth rays.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -38,13 +38,7 @@ impl TruthLayout {
     }
 
     pub fn grid(&self) -> VoxelGridHeader {
-        VoxelGridHeader {
-            dims: self.dims,
-            number_of_elements: self.voxels() as u32,
-            origin_m: self.origin_m,
-            voxel_m: self.voxel_m,
-            ..VoxelGridHeader::default()
-        }
+        VoxelGridHeader::of_grid(FrameStamp::default(), self.dims, self.origin_m, self.voxel_m)
     }
 
     pub fn voxels(&self) -> usize {
@@ -167,10 +161,9 @@ impl Truth {
     pub fn from_bytes(data: &[u8]) -> Result<Truth, DatasetError> {
         let size = std::mem::size_of::<GroundTruthHeader>();
         let bad = |what: String| DatasetError::Invalid(format!("a ground-truth message: {what}"));
-        if data.len() < size {
+        let Some(header) = native_header::<GroundTruthHeader>(data) else {
             return Err(bad(format!("{} bytes, shorter than its {size}-byte header", data.len())));
-        }
-        let header: GroundTruthHeader = bytemuck::pod_read_unaligned(&data[..size]);
+        };
         if (header.magic, header.version) != (rascene_proto::ground_truth::MAGIC, rascene_proto::ground_truth::VERSION)
         {
             return Err(bad(format!("magic {:#x} version {}", header.magic, header.version)));
@@ -183,8 +176,7 @@ impl Truth {
                 header.number_of_elements
             )));
         }
-        let payload = data[size..].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-        Ok(Truth { header, payload })
+        Ok(Truth { header, payload: f32_values(&data[size..]) })
     }
 }
 

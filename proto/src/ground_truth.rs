@@ -126,21 +126,7 @@ impl GroundTruthHeader {
 
     /// The voxel grid as the voxel grid's own header describes it, in the keyframe's frame.
     pub fn grid(&self) -> VoxelGridHeader {
-        VoxelGridHeader {
-            stamp: self.stamp,
-            dims: self.dims,
-            number_of_elements: self.voxels() as u32,
-            origin_m: self.origin_m,
-            voxel_m: self.voxel_m,
-            ..VoxelGridHeader::default()
-        }
-    }
-
-    /// Azimuth and elevation (deg) of ray (a, e) of the depth map.
-    pub fn ray_direction_deg(&self, a: usize, e: usize) -> (f32, f32) {
-        let [a0, da] = self.depth_azimuth_deg;
-        let [e0, de] = self.depth_elevation_deg;
-        (a0 + a as f32 * da, e0 + e as f32 * de)
+        VoxelGridHeader::of_grid(self.stamp, self.dims, self.origin_m, self.voxel_m)
     }
 }
 

@@ -145,14 +145,7 @@ impl SceneHeader {
     /// The scene's voxel grid as the voxel grid's own header describes it (index, voxel, centre,
     /// containing voxel), in the reference keyframe's sensor frame.
     pub fn grid(&self) -> VoxelGridHeader {
-        VoxelGridHeader {
-            stamp: self.stamp,
-            dims: self.dims,
-            number_of_elements: self.voxels() as u32,
-            origin_m: self.origin_m,
-            voxel_m: self.voxel_m,
-            ..VoxelGridHeader::default()
-        }
+        VoxelGridHeader::of_grid(self.stamp, self.dims, self.origin_m, self.voxel_m)
     }
 
     /// Azimuth and elevation (deg) of ray (a, e) of the depth map.

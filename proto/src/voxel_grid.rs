@@ -57,6 +57,20 @@ impl Default for VoxelGridHeader {
 }
 
 impl VoxelGridHeader {
+    /// The description of a grid of `dims` cubic voxels of edge `voxel_m` from corner `origin_m`
+    /// (index, voxel, centre, containing voxel), as the scene and its ground truth carry it.
+    pub fn of_grid(stamp: FrameStamp, dims: [u32; 3], origin_m: [f32; 3], voxel_m: f32) -> VoxelGridHeader {
+        let voxels: usize = dims.iter().map(|&n| n as usize).product();
+        VoxelGridHeader {
+            stamp,
+            dims,
+            number_of_elements: voxels as u32,
+            origin_m,
+            voxel_m,
+            ..VoxelGridHeader::default()
+        }
+    }
+
     /// Payload index of voxel (ix, iy, iz).
     pub fn index(&self, ix: usize, iy: usize, iz: usize) -> usize {
         (ix * self.dims[1] as usize + iy) * self.dims[2] as usize + iz
